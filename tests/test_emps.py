@@ -1,14 +1,13 @@
 """EMPS: the .mat loader, and the measured benchmark data through the physical identification.
 
 Loader tests write their own small .mat files. The data-set tests use the real EMPS
-records (shared/datasets/emps beside the repository, or $WORKBENCH_EMPS) and skip
-without them. Reference values: the IDIM-LS estimates published with the data set
+records the repository ships in datasets/emps (or $WORKBENCH_EMPS) and never skip: a
+missing record is a failure. Reference values: the IDIM-LS estimates published with the data set
 (Janot, Gautier & Brunot, "Data set and reference models of EMPS", 2019; the values its
 Simulation_EMPS.m simulates with, computed by its Script_IDIM_LS.m): M = 95.1089 kg,
 Fv = 203.5034 N·s/m, Fc = 20.3935 N, offset = -3.1648 N.
 """
 
-import os
 from pathlib import Path
 
 import numpy as np
@@ -17,10 +16,10 @@ import scipy.io
 
 from workbench.data import make_record, read_any, read_mat_record, write_record
 from workbench.errors import DataError
-from workbench.ident.emps import emps_command, simulate_emps_closed_loop
+from workbench.ident.emps import emps_command, emps_data_dir, simulate_emps_closed_loop
 from workbench.ident.physical import fit_percent, inverse_dynamics, validate_inverse_dynamics
 
-EMPS_DIR = Path(os.environ.get("WORKBENCH_EMPS") or Path(__file__).parents[1].parent / "shared" / "datasets" / "emps")
+EMPS_DIR = emps_data_dir()
 REFERENCE = {"mass": 95.1089, "damping": 203.5034, "coulomb": 20.3935, "offset": -3.1648}
 
 # --------------------------------------------------------------------------- loader (own files)
@@ -105,8 +104,6 @@ def test_loader_errors_are_one_line_and_name_the_file(tmp_path, case, match):
 
 # --------------------------------------------------------------------------- the measured data set
 
-needs_data = pytest.mark.skipif(not (EMPS_DIR / "DATA_EMPS.mat").is_file(),
-                                reason=f"EMPS data set not found at {EMPS_DIR} (set WORKBENCH_EMPS)")
 
 
 @pytest.fixture(scope="module")
@@ -118,7 +115,6 @@ def emps():
     return est, val, idm
 
 
-@needs_data
 def test_real_files_as_documented(emps):
     est, val, _ = emps
     for rec in (est, val):
@@ -126,7 +122,6 @@ def test_real_files_as_documented(emps):
     assert "pulses" not in est.signals and set(np.unique(val.column("pulses"))) == {0.0, 5.0}
 
 
-@needs_data
 def test_controller_law_reproduces_recorded_command(emps):
     # vir = kv (kp (qg − qm) − (qm[k] − qm[k−2])/(2 dt)): measured 0.24 % relative 2-norm error;
     # with the pulses added at their least-squares height 1.014 × pulses_N, 0.28 %
@@ -139,7 +134,6 @@ def test_controller_law_reproduces_recorded_command(emps):
         assert np.linalg.norm(vir[2:] - u[2:]) / np.linalg.norm(vir[2:]) < 0.005
 
 
-@needs_data
 def test_estimates_are_physical_and_match_the_published_ones(emps):
     _, _, idm = emps
     # sensible: a rigid axis with friction has M, Fv, Fc > 0; the model explains > 90 % of the force
@@ -154,7 +148,6 @@ def test_estimates_are_physical_and_match_the_published_ones(emps):
     assert idm.offset == pytest.approx(REFERENCE["offset"], abs=0.2)
 
 
-@needs_data
 def test_validation_on_the_pulses_record(emps):
     _, val, idm = emps
     # the benchmark's inverse-model cross-test
@@ -166,3 +159,20 @@ def test_validation_on_the_pulses_record(emps):
                                     v0_m_per_s=(qm[1] - qm[0]) / val.dt_s)
     assert fit_percent(val.column("force"), sim.force_n) > 90.0
     assert fit_percent(qg - qm, qg - sim.position_m) > 95.0  # the tracking error, not just the position
+
+
+def test_the_records_ship_with_the_repository(monkeypatch):
+    # a fresh clone has nothing beside it: the default directory is the repository's own
+    monkeypatch.delenv("WORKBENCH_EMPS", raising=False)
+    d = emps_data_dir()
+    assert d == Path(__file__).resolve().parents[1] / "datasets" / "emps"
+    assert (d / "DATA_EMPS.mat").is_file() and (d / "DATA_EMPS_PULSES.mat").is_file()
+    assert "Janot" in (d / "README.md").read_text()
+
+
+def test_workbench_emps_points_elsewhere(monkeypatch, tmp_path):
+    monkeypatch.setenv("WORKBENCH_EMPS", str(tmp_path))
+    assert emps_data_dir() == tmp_path
+    monkeypatch.setenv("WORKBENCH_EMPS", str(tmp_path / "missing"))
+    with pytest.raises(DataError, match="EMPS data set not found"):
+        emps_data_dir()

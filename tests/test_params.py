@@ -1,4 +1,4 @@
-"""Parameters and presets against the brief's numbers (shared/design/knee-model.md)."""
+"""Parameters and presets against the brief's numbers (docs/knee-model.md)."""
 
 import dataclasses
 import math

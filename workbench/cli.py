@@ -46,6 +46,11 @@ def _band(values) -> tuple[float, float] | None:
     return (lo, hi)
 
 
+def _warn(message: str) -> None:
+    """One line on stderr starting ``warning:``: a result the workbench cannot fully stand behind."""
+    print("warning: " + " ".join(str(message).split()), file=sys.stderr)
+
+
 class _Parser(argparse.ArgumentParser):
     """argparse with one-line errors (its default prints the whole usage first)."""
 

@@ -1,6 +1,6 @@
 """Physical parameters of the LOPES knee joint, in SI units, with named presets.
 
-Source: the design brief ``shared/design/knee-model.md`` (the report's table 2.1,
+Source: the design brief ``docs/knee-model.md`` (the report's table 2.1,
 corrected). Every field is in SI units at the place the name says; quantities "at the
 motor" are referred to the motor shaft (before the 1:8 gearbox).
 

@@ -10,7 +10,7 @@ from workbench.params import reduce, retuned_build
 
 REPO = Path(__file__).resolve().parents[2]
 DATA = REPO / "datasets" / "knee_multisine_5_30hz.csv"
-EMPS = REPO.parent / "shared" / "datasets" / "emps" / "DATA_EMPS.mat"
+EMPS = REPO / "datasets" / "emps" / "DATA_EMPS.mat"
 
 
 def identify(capsys, tmp_path, *args):
@@ -58,7 +58,6 @@ def test_physical_on_knee_encoder_finds_delay_and_stiffness(capsys, tmp_path):
     assert v["fit_percent"] > 90
 
 
-@pytest.mark.skipif(not EMPS.is_file(), reason="EMPS data not present beside the repository")
 def test_physical_on_emps_mat_file(capsys, tmp_path):
     v, _ = identify(capsys, tmp_path, EMPS, "--model", "physical", "--no-stiffness")
     assert "stiffness" not in v

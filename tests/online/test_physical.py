@@ -5,7 +5,6 @@ import pytest
 import scipy.signal
 
 from workbench.data import read_mat_record
-from workbench.errors import DataError
 from workbench.ident.emps import emps_data_dir, simulate_emps_closed_loop
 from workbench.ident.physical import inverse_dynamics
 from workbench.online.physical import SVF_ORDER, OnlinePhysical, state_variable_filter
@@ -92,10 +91,7 @@ def test_real_emps_record_converges_near_the_batch_estimates():
     # reference: the IDIM-LS values published with the data set (Janot, Gautier & Brunot 2019),
     # M 95.11 kg, Fv 203.5 N·s/m, Fc 20.39 N, offset −3.165 N; the causal filter and the
     # forgetting give slightly different weights to the record, hence 1-5 %
-    try:
-        rec = read_mat_record(emps_data_dir() / "DATA_EMPS.mat")
-    except DataError:
-        pytest.skip("EMPS data set not available")
+    rec = read_mat_record(emps_data_dir() / "DATA_EMPS.mat")
     est = OnlinePhysical(dt_s=rec.dt_s, stiffness=False)
     q, f = rec.column("qm").tolist(), rec.column("force").tolist()
     frozen = 0

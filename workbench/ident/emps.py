@@ -42,7 +42,10 @@ SATURATION_V = 10.0
 
 
 def emps_data_dir() -> Path:
-    """The EMPS data directory: ``$WORKBENCH_EMPS``, else ``shared/datasets/emps`` beside the repository.
+    """The EMPS data directory: ``$WORKBENCH_EMPS``, else the repository's own ``datasets/emps``.
+
+    The two measured records ship with the repository (with their citation in
+    ``datasets/emps/README.md``), so a fresh clone needs nothing beside it.
 
     Raises
     ------
@@ -52,7 +55,7 @@ def emps_data_dir() -> Path:
     import workbench
 
     env = os.environ.get(EMPS_ENV)
-    d = Path(env) if env else Path(workbench.__file__).resolve().parents[2] / "shared" / "datasets" / "emps"
+    d = Path(env) if env else Path(workbench.__file__).resolve().parents[1] / "datasets" / "emps"
     if not d.is_dir():
         raise DataError(f"EMPS data set not found (set {EMPS_ENV} to the directory holding DATA_EMPS.mat)", path=d)
     return d
