@@ -19,6 +19,12 @@ repeats after a warm-up run (the first touch of fresh memory is expensive on a V
 
 ``--only`` reruns some benchmarks: the others' sections and figures of the earlier report are
 kept (marked so) and their numbers stay in ``results.json``.
+
+A quick or partial run is not the report's: by default it writes ``reports/bench-quick/`` or
+``reports/bench-partial/``, and into a directory holding a full run's report only with
+``--force``. Every section says the machine and the date it was measured on
+(``results.json``: ``sections``), so a merged report never credits one machine with another's
+numbers.
 ``python benchmarks/bench.py [--quick] [--only NAMES] [--out DIR]`` is the same as
 ``workbench bench``.
 """
@@ -106,6 +112,19 @@ _KEPT_TITLE = "Kept from an earlier run"
 _FIGURE_LINK = re.compile(r"!\[[^\]]*\]\(([^)/]+\.png)\)")
 
 
+def default_out(*, quick: bool, only: str | None) -> Path:
+    """Where a run writes by default: a full run ``reports/bench``, a quick or partial one beside it."""
+    return Path("reports") / ("bench-quick" if quick else "bench-partial" if only else "bench")
+
+
+def _holds_full_run(out: Path) -> bool:
+    try:
+        old = json.loads((out / "results.json").read_text())
+    except (OSError, ValueError):
+        return False
+    return isinstance(old, dict) and old.get("quick") is False
+
+
 def _old_sections(out: Path) -> dict[str, str]:
     """Section title -> Markdown body, from an earlier report.md (for benchmarks not rerun)."""
     try:
@@ -128,7 +147,7 @@ def run(*, out_dir: str | Path | None = None, quick: bool = False, only: str | N
     """
     from tqdm import tqdm
 
-    out = Path(out_dir) if out_dir is not None else Path("reports") / "bench"
+    out = Path(out_dir) if out_dir is not None else default_out(quick=quick, only=only)
     benches = available()
     names = list(benches)
     if only:
@@ -136,6 +155,9 @@ def run(*, out_dir: str | Path | None = None, quick: bool = False, only: str | N
         unknown = [n for n in names if n not in benches]
         if unknown:
             raise WorkbenchError(f"no benchmark named '{unknown[0]}' (available: {', '.join(benches)})")
+    if (quick or only) and not force and _holds_full_run(out):
+        raise WorkbenchError(f"holds a full benchmark run; a {'quick' if quick else 'partial'} run would replace "
+                             "its numbers (pass --force, or write elsewhere)", path=out)
     # a directory holding only a neighbour's file (online.json) is the bench report's to claim
     if out.is_dir() and not (out / MARKER).exists() and not (out / "results.json").exists():
         if {p.name for p in out.iterdir()} <= _NEIGHBOURS and any(out.iterdir()):
@@ -162,16 +184,20 @@ def run(*, out_dir: str | Path | None = None, quick: bool = False, only: str | N
     report = Report("bench", out, title="Benchmarks: simulator speed, throughput, executors, identification",
                     command=command, force=force)
     info = machine()
+    date = time.strftime("%Y-%m-%d %H:%M UTC", time.gmtime())
     report.text(f"""
-Measured on {info['cpu']} ({info['cores']} usable cores), Python {info['python']}, numpy {info['numpy']},
-python-control {info['python_control']}; 1-minute load average {info['load_average_1min']:.2f} at the start
-(other work on the machine slows absolute numbers; the ratios are measured side by side).
+{"Every section" if not only else "The sections this command ran (" + ", ".join(names) + ") were"} measured on
+{info['cpu']} ({info['cores']} usable cores), Python {info['python']}, numpy {info['numpy']},
+python-control {info['python_control']}, on {date}; 1-minute load average {info['load_average_1min']:.2f} at the
+start (other work on the machine slows absolute numbers; the ratios are measured side by side). Each section
+ends with the machine and date it ran on.
 {"**Quick run: small sizes, a smoke test; these are not the report's numbers.**" if quick else ""}
 Every timing is the best of several repeats after a warm-up run, and every comparison checks
 that the answers agree before it times anything.
 """)
     context: dict = {"quick": quick, "out_dir": out, "load": f"{info['load_average_1min']:.2f}"}
     results: dict = {}
+    sections: dict = {}
     ran = set()
     bar = tqdm(list(benches), desc="benchmarks", unit="bench", disable=not progress, file=sys.stderr)
     t_all = time.perf_counter()
@@ -194,7 +220,9 @@ that the answers agree before it times anything.
         ran.add(name)
         results.update(report.results)
         results.setdefault("bench_wall_time_s", {})[name] = time.perf_counter() - t0
-        report.text(f"*({name}: {time.perf_counter() - t0:.1f} s)*")
+        sections[name] = {"cpu": info["cpu"], "cores": info["cores"], "date": date, "quick": quick}
+        report.text(f"*({name}: {time.perf_counter() - t0:.1f} s on {info['cpu']}, {info['cores']} cores, "
+                    f"{date}{', quick sizes' if quick else ''})*")
     if "online" not in ran and not only:
         _online_hook(report, out, results)
     elif ONLINE_TITLE in keep:
@@ -207,7 +235,10 @@ that the answers agree before it times anything.
         report.section(_KEPT_TITLE)
         report.text("Not measured by this command, carried over from the previous `results.json`: "
                     + ", ".join(f"`{k}`" for k in sorted(carried)) + ".")
-    report.results = {**carried, **results, "machine": info, "quick": quick,
+    old_sections = earlier.get("sections") if isinstance(earlier.get("sections"), dict) else {}
+    results["sections"] = {**{k: v for k, v in old_sections.items() if k not in sections}, **sections}
+    carried.pop("sections", None)
+    report.results = {**carried, **results, "machine": info, "quick": quick, "partial": bool(only),
                       "total_wall_time_s": time.perf_counter() - t_all}
     return report.write()
 

@@ -65,3 +65,40 @@ def test_only_keeps_the_other_sections_and_their_figures(capsys, tmp_path):
     assert (out / "throughput.png").is_file()  # still there for the kept section
     res = json.loads((out / "results.json").read_text())
     assert "scenario_steps_per_s" in res and "sopdt_fit_time_s_20s_record" in res
+
+
+def test_quick_or_partial_runs_default_elsewhere():
+    driver = _driver()
+    assert driver.default_out(quick=False, only=None) == Path("reports") / "bench"
+    assert driver.default_out(quick=True, only=None) == Path("reports") / "bench-quick"
+    assert driver.default_out(quick=False, only="ident") == Path("reports") / "bench-partial"
+    assert driver.default_out(quick=True, only="ident") == Path("reports") / "bench-quick"
+
+
+def test_a_quick_run_never_replaces_a_full_run_without_force(capsys, tmp_path):
+    out = tmp_path / "bench"
+    out.mkdir()
+    full = {"generator": "workbench", "experiment": "bench", "figures": [], "quick": False, "ident_x": 1}
+    (out / "results.json").write_text(json.dumps(full))
+    (out / "report.md").write_text("the committed report\n")
+    code = main(["bench", "--quick", "--only", "ident", "--out", str(out), "--quiet"])
+    err = capsys.readouterr().err
+    assert code == 2 and "holds a full benchmark run" in err and err.count("\n") == 1
+    assert json.loads((out / "results.json").read_text()) == full  # untouched
+    assert (out / "report.md").read_text() == "the committed report\n"
+    assert main(["bench", "--quick", "--only", "ident", "--out", str(out), "--quiet", "--force"]) == 0
+
+
+def test_each_section_records_its_machine_and_date(capsys, tmp_path):
+    out = tmp_path / "bench"
+    assert main(["bench", "--quick", "--only", "ident", "--out", str(out), "--quiet"]) == 0
+    res = json.loads((out / "results.json").read_text())
+    first = res["sections"]["ident"]
+    assert set(first) == {"cpu", "cores", "date", "quick"} and first["quick"] is True and res["partial"] is True
+    # a later partial run of another section keeps the first one's record, its own added
+    res_before = dict(res["sections"])
+    assert main(["bench", "--quick", "--only", "sim_vs_python_control", "--out", str(out), "--quiet"]) == 0
+    res = json.loads((out / "results.json").read_text())
+    assert res["sections"]["ident"] == res_before["ident"] and "sim_vs_python_control" in res["sections"]
+    md = (out / "report.md").read_text()
+    assert f"ident: " in md and first["date"] in md and "quick sizes" in md

@@ -117,7 +117,7 @@ DATA = REPO / "datasets" / "knee_multisine_5_30hz.csv"
     (["identify", "{junk}"], "not a MATLAB .mat file"),
     (["identify", str(DATA), "--band", "30", "5"], "LO < HI"),
     (["identify", str(DATA), "--band", "nan", "30"], "finite number"),
-    (["identify", str(DATA), "--stiffness", "100"], "cable stiffness"),
+    (["identify", str(DATA), "--stiffness", "100"], "in series with the cable stiffness"),
     (["identify", str(DATA), "--spring", "0"], "finite number > 0"),
     (["identify", str(DATA), "--input-gain", "nan"], "finite number > 0"),
     (["identify", str(DATA), "--json", "{file}/x.json"], "not a directory"),

@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import argparse
 import math
+import re
 import sys
 from pathlib import Path
 
@@ -51,11 +52,63 @@ def _warn(message: str) -> None:
     print("warning: " + " ".join(str(message).split()), file=sys.stderr)
 
 
+# Plausible ranges of the physical knowns (SI), checked at parse time so that a slip of the
+# exponent fails at once instead of mapping to a nonsense inertia. Wide on purpose: any drive
+# of this class fits (the knee's springs are 70.6e3 and 180e3 N/m, its gain 0.3957 N·m/A; the
+# EMPS, read with --input-gain as a force constant, has 35 N/V).
+SPRING_RANGE_N_PER_M = (1e3, 1e8)
+INPUT_GAIN_RANGE = (1e-4, 1e4)
+
+
+def _in_range(text: str, lo: float, hi: float, unit: str, why: str = "") -> float:
+    v = _positive(text)
+    if not lo <= v <= hi:
+        raise argparse.ArgumentTypeError(f"{v:g} {unit} is not physical for this rig (plausible: {lo:.4g} to {hi:.4g} "
+                                         f"{unit}{why})")
+    return v
+
+
+def _spring(text: str) -> float:
+    """argparse type: a measure-spring stiffness, N/m, in :data:`SPRING_RANGE_N_PER_M`."""
+    return _in_range(text, *SPRING_RANGE_N_PER_M, "N/m")
+
+
+def _stiffness(text: str) -> float:
+    """argparse type: a reflected stiffness, N·m/rad: the spring range reflected to the motor domain."""
+    from .params import reflected_stiffness
+
+    lo, hi = SPRING_RANGE_N_PER_M
+    return _in_range(text, reflected_stiffness(lo), reflected_stiffness(hi), "N·m/rad",
+                     f": a spring of {lo:g} to {hi:g} N/m in series with the cable stiffness")
+
+
+def _input_gain(text: str) -> float:
+    """argparse type: a current-to-torque (or volt-to-force) gain in :data:`INPUT_GAIN_RANGE`."""
+    return _in_range(text, *INPUT_GAIN_RANGE, "N·m/A")
+
+
 class _Parser(argparse.ArgumentParser):
     """argparse with one-line errors (its default prints the whole usage first)."""
 
+    def __init__(self, *args, **kwargs):
+        super().__init__(*args, **kwargs)
+        # argparse takes '-70e3' for an option ("expected one argument"); with exponents a
+        # negative number reaches the type check, which says what is wrong with it
+        self._negative_number_matcher = re.compile(r"^-(\d+\.?\d*|\.\d+)([eE][+-]?\d+)?$")
+
     def error(self, message: str):  # noqa: D401
         self.exit(2, f"{self.prog}: error: {message}\n")
+
+
+def _check_outputs(args, *outputs) -> None:
+    """Every output of a command checked before any work (see :func:`workbench.files.check_outputs`):
+    writable, distinct, and never the record itself or its sidecar."""
+    from .data import sidecar_path
+    from .files import check_outputs
+
+    data = getattr(args, "data", None)
+    protected = () if data is None else (data, sidecar_path(data))
+    check_outputs(outputs, force=args.force, protected=protected)
 
 
 def _cmd_list(args) -> int:
@@ -158,11 +211,10 @@ def _summary_lines(ident) -> list[str]:
 
 def _cmd_identify(args) -> int:
     from .data import read_any
-    from .files import atomic_write_json, check_writable
+    from .files import atomic_write_json
     from .ident.identify import identify_record
 
-    if args.json is not None:
-        check_writable(args.json, force=args.force)
+    _check_outputs(args, ("--json", args.json))
     rec = read_any(args.data, input=args.input, output=args.output)
     band = _band(args.band)
     ident = identify_record(rec, model=args.model, band_hz=band,
@@ -179,10 +231,9 @@ def _cmd_identify(args) -> int:
 def _cmd_retune(args) -> int:
     from .control.retune import retune
     from .data import read_any
-    from .files import atomic_write_json, check_writable
+    from .files import atomic_write_json
 
-    if args.json is not None:
-        check_writable(args.json, force=args.force)
+    _check_outputs(args, ("--json", args.json))
     rec = read_any(args.data, input=args.input, output=args.output)
     r = retune(rec, spring_n_per_m=args.spring, stiffness_nm_per_rad=args.stiffness)
     v = r.identified
@@ -282,18 +333,14 @@ def _cmd_bench(args) -> int:
 def _cmd_track(args) -> int:
     from .data import read_any
     from .errors import FitError
-    from .files import atomic_write_json, atomic_write_text, check_writable
+    from .files import atomic_write_all, json_bytes
     from .online.track import track
 
     if args.forgetting is not None and not (math.isfinite(args.forgetting) and 0 < args.forgetting < 1):
         raise WorkbenchError(f"--forgetting must lie in (0, 1), got {args.forgetting:g}")
     if not (math.isfinite(args.delay) and args.delay >= 0):
         raise WorkbenchError(f"--delay must be a finite number >= 0 (s), got {args.delay:g}")
-    outs = [p for p in (args.csv, args.json) if p is not None]
-    if len(outs) == 2 and Path(args.csv).resolve() == Path(args.json).resolve():
-        raise WorkbenchError("--csv and --json name the same file", path=args.csv)
-    for path in outs:  # before the run, so a refused overwrite costs nothing
-        check_writable(path, force=args.force)
+    _check_outputs(args, ("--csv", args.csv), ("--json", args.json))  # before the run: a refusal costs nothing
     rec = read_any(args.data, input=args.input, output=args.output)
     tr = track(rec, model=args.model, forgetting=args.forgetting, stiffness_nm_per_rad=args.stiffness,
                spring_n_per_m=args.spring, input_gain_nm_per_a=args.input_gain, no_stiffness=args.no_stiffness,
@@ -313,19 +360,26 @@ def _cmd_track(args) -> int:
         print("  (mass, damping, stiffness in the motor domain: kg·m^2, N·m·s/rad, N·m/rad)")
     changes = ", ".join(f"{t:.3f}" for t in tr.change_times_s) or "none"
     print(f"detected changes (s): {changes}")
+    files = []  # both or neither: a failed second write must not leave the first behind
     if args.csv is not None:
-        atomic_write_text(args.csv, tr.estimates.to_csv(index=False, float_format="%.10g"))
+        files.append((args.csv, tr.estimates.to_csv(index=False, float_format="%.10g").encode("utf-8")))
+    if args.json is not None:
+        files.append((args.json, json_bytes({"model": tr.model, "data": str(args.data), **tr.final,
+                                             "change_times_s": list(tr.change_times_s),
+                                             "excited_fraction": tr.excited_fraction})))
+    atomic_write_all(files)
+    if args.csv is not None:
         print(f"wrote {args.csv} ({len(tr.estimates)} rows)")
     if args.json is not None:
-        atomic_write_json(args.json, {"model": tr.model, "data": str(args.data), **tr.final,
-                                      "change_times_s": list(tr.change_times_s),
-                                      "excited_fraction": tr.excited_fraction})
         print(f"wrote {args.json}")
     return 0
 
 
 def build_parser() -> argparse.ArgumentParser:
+    from . import __version__
+
     p = _Parser(prog="workbench", description="Identification and adaptive control of the LOPES knee joint.")
+    p.add_argument("--version", action="version", version=f"workbench {__version__}")
     sub = p.add_subparsers(dest="command", required=True, parser_class=_Parser)
 
     s = sub.add_parser("list", help="list the experiments")
@@ -354,11 +408,11 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--input", default=None, help="input column (default from the sidecar, else 'u')")
     s.add_argument("--output", default=None, help="output column (default from the sidecar, else 'y')")
     known = s.add_mutually_exclusive_group()
-    known.add_argument("--stiffness", type=_positive, default=None, metavar="K",
+    known.add_argument("--stiffness", type=_stiffness, default=None, metavar="K",
                        help="known reflected stiffness, N·m/rad in the knee's motor domain (sopdt mapping)")
-    known.add_argument("--spring", type=_positive, default=None, metavar="N_PER_M",
+    known.add_argument("--spring", type=_spring, default=None, metavar="N_PER_M",
                        help="known measure spring, N/m; the reflected stiffness follows from the brief's cable and transmissions")
-    known.add_argument("--input-gain", type=_positive, default=None, metavar="G",
+    known.add_argument("--input-gain", type=_input_gain, default=None, metavar="G",
                        help="known current-to-torque gain, N·m/A (sopdt mapping; physical: scales the input)")
     s.add_argument("--no-stiffness", action="store_true", help="physical model without the K q term (rigid joint)")
     s.add_argument("--json", type=Path, default=None, metavar="PATH", help="write the estimates as a flat JSON object")
@@ -368,8 +422,8 @@ def build_parser() -> argparse.ArgumentParser:
     s = sub.add_parser("retune", help="identify a new open-loop record and redesign LQG and PID with the same weights")
     s.add_argument("data", type=Path)
     known = s.add_mutually_exclusive_group(required=True)
-    known.add_argument("--spring", type=_positive, default=None, metavar="N_PER_M", help="the new measure spring, N/m")
-    known.add_argument("--stiffness", type=_positive, default=None, metavar="K",
+    known.add_argument("--spring", type=_spring, default=None, metavar="N_PER_M", help="the new measure spring, N/m")
+    known.add_argument("--stiffness", type=_stiffness, default=None, metavar="K",
                        help="the new reflected stiffness, N·m/rad (motor domain)")
     s.add_argument("--input", default=None, help="input column (default from the sidecar, else 'u')")
     s.add_argument("--output", default=None, help="output column (default from the sidecar, else 'y')")
@@ -408,11 +462,14 @@ def build_parser() -> argparse.ArgumentParser:
     s.set_defaults(func=_cmd_sweep)
 
     s = sub.add_parser("bench", help="run the benchmarks in benchmarks/ and write reports/bench/")
-    s.add_argument("--out", type=Path, default=Path("reports") / "bench", help="report directory (default reports/bench)")
+    s.add_argument("--out", type=Path, default=None,
+                   help="report directory (default reports/bench; a --quick or --only run: reports/bench-quick or "
+                        "reports/bench-partial)")
     s.add_argument("--quick", action="store_true", help="small sizes (a smoke run; the numbers are not the report's)")
     s.add_argument("--only", default=None, metavar="NAMES",
                    help="comma-separated benchmark names (default all; see benchmarks/bench.py)")
-    s.add_argument("--force", action="store_true", help="write into a directory the workbench did not create")
+    s.add_argument("--force", action="store_true",
+                   help="write into a directory the workbench did not create, or a quick/partial run over a full one")
     s.add_argument("--quiet", action="store_true", help="no progress bar")
     s.set_defaults(func=_cmd_bench)
 
@@ -422,10 +479,10 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--forgetting", type=float, default=None, metavar="F",
                    help="forgetting factor in (0, 1) (default: sopdt 0.998, physical 0.9999)")
     known = s.add_mutually_exclusive_group()
-    known.add_argument("--stiffness", type=_positive, default=None, metavar="K",
+    known.add_argument("--stiffness", type=_stiffness, default=None, metavar="K",
                        help="known reflected stiffness, N·m/rad (sopdt: adds mass, damping, stiffness columns)")
-    known.add_argument("--spring", type=_positive, default=None, metavar="N_PER_M", help="known measure spring, N/m (sopdt)")
-    known.add_argument("--input-gain", type=_positive, default=None, metavar="G",
+    known.add_argument("--spring", type=_spring, default=None, metavar="N_PER_M", help="known measure spring, N/m (sopdt)")
+    known.add_argument("--input-gain", type=_input_gain, default=None, metavar="G",
                        help="known current-to-torque gain, N·m/A (sopdt mapping; physical: scales the input)")
     s.add_argument("--no-stiffness", action="store_true", help="physical model without the K q term (rigid joint)")
     s.add_argument("--delay", type=float, default=0.0, metavar="S",
