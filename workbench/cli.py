@@ -283,27 +283,42 @@ def _cmd_track(args) -> int:
     from .data import read_any
     from .errors import FitError
     from .files import atomic_write_json, atomic_write_text, check_writable
-    from .online.track import track
+    from .online.track import LONG_RECORD_SAMPLES, track
 
     if args.forgetting is not None and not (math.isfinite(args.forgetting) and 0 < args.forgetting < 1):
         raise WorkbenchError(f"--forgetting must lie in (0, 1), got {args.forgetting:g}")
-    if not (math.isfinite(args.delay) and args.delay >= 0):
-        raise WorkbenchError(f"--delay must be a finite number >= 0 (s), got {args.delay:g}")
+    if args.delay is not None:
+        if args.model == "sopdt":
+            raise WorkbenchError("--delay applies to the physical model; the sopdt model estimates the delay")
+        if not (math.isfinite(args.delay) and args.delay >= 0):
+            raise WorkbenchError(f"--delay must be a finite number >= 0 (s), got {args.delay:g}")
     outs = [p for p in (args.csv, args.json) if p is not None]
     if len(outs) == 2 and Path(args.csv).resolve() == Path(args.json).resolve():
         raise WorkbenchError("--csv and --json name the same file", path=args.csv)
     for path in outs:  # before the run, so a refused overwrite costs nothing
         check_writable(path, force=args.force)
     rec = read_any(args.data, input=args.input, output=args.output)
+    progress = not args.quiet and rec.n_samples > LONG_RECORD_SAMPLES and sys.stderr.isatty()
     tr = track(rec, model=args.model, forgetting=args.forgetting, stiffness_nm_per_rad=args.stiffness,
                spring_n_per_m=args.spring, input_gain_nm_per_a=args.input_gain, no_stiffness=args.no_stiffness,
-               input_delay_s=args.delay)
+               input_delay_s=args.delay, progress=progress)
     if not tr.excited_fraction > 0:
         raise FitError("the data never excited the parameters (the excitation monitor froze the estimator "
                        "throughout); nothing was estimated", path=args.data)
     print(f"{args.data}: {rec.n_samples} samples at {rec.fs_hz:g} Hz, model {tr.model}, "
           f"{100 * tr.excited_fraction:.1f} % of the samples updated the estimator, "
           f"{tr.microseconds_per_sample:.0f} µs per sample")
+    if tr.scales is not None:
+        sc, band = tr.scales, tr.scales.band_hz
+        print(f"scales: u rms {sc.u_rms:.4g}, y rms {sc.y_rms:.4g}"
+              + (f" (band-passed {band[0]:g}-{band[1]:g} Hz)" if band else "")
+              + f", nominal b0 {sc.b0:.4g} (built-in knee poles and delay) from the first {sc.window_s:g} s")
+    if tr.input_delay_s is not None:
+        if tr.delay_source == "estimated":
+            how = f"estimated by identify --model physical's delay search on the first {tr.delay_window_s:g} s"
+        else:
+            how = "given with --delay" if tr.delay_source == "given" else "from the sidecar's meta.delay_s"
+        print(f"input delay: {1e3 * tr.input_delay_s:g} ms ({how})")
     units = {"b0": "", "a1": "1/s", "a0": "1/s^2", "delay_s": "s", "mass": "", "damping": "", "coulomb": "",
              "stiffness": "", "offset": ""}
     print("final estimates:")
@@ -428,13 +443,15 @@ def build_parser() -> argparse.ArgumentParser:
     known.add_argument("--input-gain", type=_positive, default=None, metavar="G",
                        help="known current-to-torque gain, N·m/A (sopdt mapping; physical: scales the input)")
     s.add_argument("--no-stiffness", action="store_true", help="physical model without the K q term (rigid joint)")
-    s.add_argument("--delay", type=float, default=0.0, metavar="S",
-                   help="physical: known delay from the input to the motion, s (sopdt estimates it)")
+    s.add_argument("--delay", type=float, default=None, metavar="S",
+                   help="physical: known delay from the input to the motion, s (default: the sidecar's meta.delay_s, "
+                        "else estimated on the first 2 s; sopdt estimates it)")
     s.add_argument("--input", default=None, help="input column (default from the sidecar, else 'u')")
     s.add_argument("--output", default=None, help="output column (default from the sidecar, else 'y')")
     s.add_argument("--csv", type=Path, default=None, metavar="PATH", help="estimates over time, 100 rows per second")
     s.add_argument("--json", type=Path, default=None, metavar="PATH", help="final estimates and detected change times")
     s.add_argument("--force", action="store_true", help="overwrite existing --csv/--json files")
+    s.add_argument("--quiet", action="store_true", help="no progress bar (shown on a terminal for records over 200 000 samples)")
     s.set_defaults(func=_cmd_track)
     return p
 

@@ -7,7 +7,8 @@ import numpy as np
 import pytest
 
 from workbench.ident.sopdt import sopdt_discrete
-from workbench.online.sopdt import OnlineSopdt, discrete_to_sopdt, sopdt_to_regression, to_physical
+from workbench.online.sopdt import (OnlineSopdt, discrete_to_sopdt, sopdt_to_regression, start_scales,
+                                    to_physical)
 from workbench.online.track import CusumDetector, run_online
 from workbench.params import Sopdt, reduce, retuned_build
 from workbench.signals import multisine
@@ -164,7 +165,51 @@ def test_to_physical_with_the_gain_known_finds_the_spring(spring):
     (dict(process_noise=1e-3), "process_noise"),
     (dict(scheme="unknown"), "scheme"),
     (dict(nominal=Sopdt(1.0, -1.0, 1.0)), "nominal"),
+    (dict(y_scale=0.0), "y_scale"),
+    (dict(noise_std=-1.0), "noise_std"),
 ])
 def test_bad_options_rejected(kw, match):
     with pytest.raises(ValueError, match=match):
         OnlineSopdt(dt_s=DT, **kw)
+
+
+def test_start_scales_give_the_gain_of_a_record_made_by_the_nominal_model():
+    # reference: y = G u exactly (the same exact-ZOH difference equation, zero initial state), so
+    # with both band-passed by the same linear filter rms(y_f) / rms(G1 u_f) is b0 to rounding;
+    # the u and y scales are the band-passed RMS, computed here with scipy on the same window
+    import scipy.signal
+
+    ms = multisine(fs_hz=1000, period_s=2.0, band_hz=(5, 30), n_periods=2, rms=1.0, seed=1)
+    model = Sopdt(3.0, TRUE.a1, TRUE.a0, TRUE.delay_s)
+    num, den = sopdt_discrete(model, dt_s=DT)
+    y = scipy.signal.lfilter(num, den, ms.u)
+    sc = start_scales(ms.u, y, dt_s=DT, band_hz=(1.0, 60.0), window_s=2.0, nominal=model)
+    assert sc.n_samples == 2000 and sc.window_s == pytest.approx(2.0)
+    assert sc.b0 == pytest.approx(3.0, rel=1e-9)
+    sos = scipy.signal.butter(2, [1.0, 60.0], btype="bandpass", fs=1000, output="sos")
+    zi = scipy.signal.sosfilt_zi(sos)
+    for got, x in ((sc.u_rms, ms.u[:2000]), (sc.y_rms, y[:2000])):
+        xf = scipy.signal.sosfilt(sos, x, zi=zi * x[0])[0]
+        assert got == pytest.approx(np.sqrt(np.mean(xf**2)), rel=1e-12)
+    # units: u in mA and y in mm scale the RMS by 1e3 each and b0 not at all
+    sc2 = start_scales(1e3 * ms.u, 1e3 * y, dt_s=DT, band_hz=(1.0, 60.0), window_s=2.0, nominal=model)
+    assert (sc2.u_rms, sc2.y_rms, sc2.b0) == pytest.approx((1e3 * sc.u_rms, 1e3 * sc.y_rms, sc.b0), rel=1e-12)
+    with pytest.raises(ValueError, match="input has no signal"):
+        start_scales(np.ones(3000), y[:3000], dt_s=DT)
+
+
+def test_scales_leave_a1_a0_delay_alone_and_scale_b0():
+    # the estimator on (c_u·u, c_y·y) with u_scale, y_scale multiplied by c_u, c_y and the nominal b0
+    # by c_y/c_u sees the same normalised samples (to rounding): the same a1, a0, delay, b0·c_y/c_u
+    # (rel 1e-9: rounding, 1e-16, through the estimator's conditioning; measured <= 1e-13)
+    u, y = linear_knee(7.2e-3, noise_m=1e-6, seconds=4)
+    a = run(u, y, u_scale=0.9, y_scale=1e-3, noise_std=1e3, nominal=TRUE)
+    nominal = Sopdt(TRUE.b0 * 50.0 / 1e-2, TRUE.a1, TRUE.a0, TRUE.delay_s)
+    b = run(1e-2 * u, 50.0 * y, u_scale=0.9e-2, y_scale=50e-3, noise_std=1e3, nominal=nominal)
+    ea, eb = a.estimate(), b.estimate()
+    assert ea.valid and a.n_updates == b.n_updates > 0.9 * u.size
+    assert (eb.a1, eb.a0, eb.delay_s) == pytest.approx((ea.a1, ea.a0, ea.delay_s), rel=1e-9)
+    assert eb.b0 == pytest.approx(ea.b0 * 50.0 / 1e-2, rel=1e-9)
+    # without the scales the second record is judged against the knee's b0, 5000 times off
+    c = run(1e-2 * u, 50.0 * y, noise_std=1e3)
+    assert c.n_updates < 0.1 * u.size or abs(c.estimate().a1 / ea.a1 - 1) > 1e-3

@@ -2,6 +2,7 @@
 
 import json
 import math
+from pathlib import Path
 
 import numpy as np
 import pandas as pd
@@ -9,10 +10,11 @@ import pytest
 import scipy.signal
 
 from workbench.cli import main
-from workbench.data import make_record, write_record
+from workbench.data import make_record, read_record, write_record
 from workbench.errors import FitError
 from workbench.ident.sopdt import sopdt_discrete
-from workbench.online.track import CusumDetector, convergence_time, track
+from workbench.online.sopdt import OnlineSopdt
+from workbench.online.track import CusumDetector, convergence_time, run_online, track
 from workbench.params import reduce, retuned_build
 from workbench.signals import multisine
 
@@ -128,3 +130,116 @@ def test_cli_says_so_when_nothing_excites_the_model(capsys, tmp_path):
     code = main(["track", str(path)])
     _, err = capsys.readouterr()
     assert code == 2 and "never excited" in err and err.count("\n") == 1
+
+
+REPO = Path(__file__).resolve().parents[2]
+KNEE = REPO / "datasets" / "knee_multisine_5_30hz.csv"
+
+
+def knee_start(seconds=8.0, *, u_factor=1.0, y_factor=1.0, output="y"):
+    """The first seconds of the built-in knee record, u and y in other units (u × u_factor, y × y_factor)."""
+    rec = read_record(KNEE, output=output)
+    n = int(round(seconds * rec.fs_hz))
+    return make_record(rec.t[:n], {"u": u_factor * rec.u[:n], output: y_factor * rec.y[:n]}, output=output,
+                       band_hz=rec.band_hz)
+
+
+@pytest.fixture(scope="module")
+def knee_unscaled():
+    return track(knee_start())
+
+
+@pytest.mark.parametrize("column, factor", [("y", 0.01), ("y", 100.0), ("u", 1e-3), ("u", 1e3)])
+def test_track_sopdt_gives_the_same_model_whatever_the_units(knee_unscaled, column, factor):
+    # reference: the unscaled run. The estimator normalises by the start's band-passed RMS, so it
+    # sees the same samples to rounding (1e-16) and the whole table agrees to rounding through the
+    # estimator's conditioning (measured <= 6e-13); rel 1e-9 is far inside the 2-30 % the old
+    # code was off by (y × 0.01: a1 51.3 against 70.2), and y × 100 or u × 1e-3 was never excited
+    kw = {"y_factor": factor} if column == "y" else {"u_factor": factor}
+    tr = track(knee_start(**kw))
+    base = knee_unscaled
+    assert tr.excited_fraction == base.excited_fraction > 0.9
+    b0_factor = factor if column == "y" else 1.0 / factor
+    for key, f in (("a1", 1.0), ("a0", 1.0), ("delay_s", 1.0), ("b0", b0_factor)):
+        np.testing.assert_allclose(tr.estimates[key], f * base.estimates[key], rtol=1e-9, err_msg=key)
+    assert tr.scales.y_rms * (1.0 if column == "u" else 1.0 / factor) == pytest.approx(base.scales.y_rms, rel=1e-12)
+    # and the unscaled run is the knee's model (its sidecar: b0 5.867, a1 65.0, a0 4072, 7 ms; the
+    # equation-error fit's a1 is 8 % high, as identify's 69.9)
+    assert base.final["a0"] == pytest.approx(4072.0, rel=0.01) and base.final["b0"] == pytest.approx(5.867, rel=0.02)
+    assert base.final["delay_s"] == pytest.approx(0.007, abs=0.3e-3)
+
+
+def test_cli_track_prints_the_scales_and_estimates_a_record_in_other_units(capsys, tmp_path):
+    path = tmp_path / "knee_y100.csv"
+    write_record(path, knee_start(6.0, y_factor=100.0))
+    code = main(["track", str(path)])
+    out, err = capsys.readouterr()
+    assert code == 0 and err == "", err
+    line = next(ln for ln in out.splitlines() if ln.startswith("scales:"))
+    assert "u rms " in line and "y rms 0.0868" in line and "from the first 2 s" in line
+    b0 = float(next(ln for ln in out.splitlines() if ln.strip().startswith("b0")).split("=")[1])
+    assert b0 == pytest.approx(100 * 5.867, rel=0.02)
+
+
+def test_track_physical_finds_the_knee_delay_and_its_stiffness():
+    # reference: the build the record was simulated from (its sidecar's true_params): 7 ms drive
+    # delay, reflected stiffness 0.726 N·m/rad, Coulomb 0.0246 N·m; identify --model physical
+    # gives K within 0.5 % and Fc 8 % low (stiction). The old track assumed no delay: K 0.403, Fc < 0.
+    p = retuned_build()
+    rec = read_record(KNEE, output="theta")
+    assert rec.meta["true_params"]["delay_s"] == p.delay_s == 0.007
+    tr = track(rec, model="physical", input_gain_nm_per_a=0.3957)
+    assert tr.final["stiffness"] == pytest.approx(p.reflected_stiffness_nm_per_rad, rel=0.03)
+    assert tr.final["coulomb"] == pytest.approx(p.coulomb_nm, rel=0.25) and tr.final["coulomb"] > 0
+    assert tr.delay_source == "estimated" and tr.input_delay_s == pytest.approx(0.007, abs=1e-12)
+    assert tr.delay_window_s == pytest.approx(2.0)
+
+
+def test_track_physical_takes_the_delay_given_or_from_the_sidecar():
+    rec = knee_start(4.0, output="theta")
+    given = track(rec, model="physical", input_gain_nm_per_a=0.3957, input_delay_s=0.0)
+    assert (given.delay_source, given.input_delay_s) == ("given", 0.0)
+    side = make_record(rec.t, dict(rec.signals), output="theta", band_hz=rec.band_hz, meta={"delay_s": 0.005})
+    tr = track(side, model="physical", input_gain_nm_per_a=0.3957)
+    assert (tr.delay_source, tr.input_delay_s) == ("sidecar", 0.005)
+    # a known delay and the sidecar's give the same run as the delay itself
+    five = track(rec, model="physical", input_gain_nm_per_a=0.3957, input_delay_s=0.005)
+    pd.testing.assert_frame_equal(tr.estimates, five.estimates)
+    with pytest.raises(FitError, match="sopdt model estimates the delay"):
+        track(rec, input_delay_s=0.0)
+    with pytest.raises(FitError, match="meta.delay_s"):
+        track(make_record(rec.t, dict(rec.signals), output="theta", meta={"delay_s": "7 ms"}), model="physical")
+
+
+def test_cli_track_delay_refused_for_sopdt_and_reported_for_physical(capsys, tmp_path):
+    path = tmp_path / "knee.csv"
+    write_record(path, knee_start(4.0, output="theta"))
+    code = main(["track", str(path), "--output", "y", "--delay", "0"])
+    _, err = capsys.readouterr()
+    assert code == 2 and "--delay applies to the physical model" in err and err.count("\n") == 1
+    for extra, said in ((["--delay", "0"], "input delay: 0 ms (given with --delay)"),
+                        ([], "input delay: 7 ms (estimated by identify --model physical's delay search on the first 2 s)")):
+        code = main(["track", str(path), "--model", "physical", "--output", "theta", "--input-gain", "0.3957", *extra])
+        out, err = capsys.readouterr()
+        assert code == 0 and said in out, (out, err)
+
+
+def test_progress_bar_on_long_records_only_on_a_terminal_and_not_with_quiet(capsys, tmp_path, monkeypatch):
+    import sys
+
+    import workbench.online.track as online_track
+
+    rec = linear_record(4)
+    tr = run_online(OnlineSopdt(dt_s=DT), rec.u, rec.y, dt_s=DT, progress=True)
+    assert "sample" in capsys.readouterr().err and len(tr.estimates) == 400
+    path = tmp_path / "rec.csv"
+    write_record(path, rec)
+    monkeypatch.setattr(online_track, "LONG_RECORD_SAMPLES", 1000)  # this record counts as long
+    for tty, argv, bar in ((True, [], True), (True, ["--quiet"], False), (False, [], False)):
+        monkeypatch.setattr(sys.stderr, "isatty", lambda tty=tty: tty)
+        code = main(["track", str(path), *argv])
+        _, err = capsys.readouterr()
+        assert code == 0 and (("track:" in err and "sample" in err) == bar), (tty, argv, err)
+    monkeypatch.setattr(online_track, "LONG_RECORD_SAMPLES", 200_000)
+    monkeypatch.setattr(sys.stderr, "isatty", lambda: True)
+    assert main(["track", str(path)]) == 0 and capsys.readouterr().err == ""  # a short record: no bar

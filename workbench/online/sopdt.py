@@ -56,6 +56,16 @@ candidate's regression judges a0, a1, ΣB (∝ b0) relative to the nominal model
 and the tap asymmetry ``(B3 − B1)/ΣB`` (the delay in samples) in absolute terms; while it says
 "not excited" the whole bank freezes (no forgetting, no update), so a run at a single
 frequency or at rest leaves the estimates where the last informative data put them.
+
+**Units.** The estimator works on ``u/u_scale`` and ``y/y_scale`` (both 1 by default)
+and reports b0 back in the record's units (``b0·y_scale/u_scale``); a1, a0 and the
+delay do not depend on the units of u and y. The prior, the RLS's unit noise variance,
+the directional floor and the excitation monitor's yardstick are all fixed numbers in
+the normalised units, so with scales taken from the data (:func:`start_scales`: the
+band-passed RMS of u and y over the first seconds, and a nominal b0 whose response has
+the output's RMS) the estimates are the same whatever the units: scaling y by c scales
+b0 by c and leaves the rest unchanged to rounding. Without them the built-in knee's b0
+sets the scale, and a record in other units looks unexcited or is pulled to the prior.
 """
 
 from __future__ import annotations
@@ -72,13 +82,20 @@ from ..params import REPORT_SOPDT, KneeParams, Sopdt, retuned_build
 from .monitor import ExcitationMonitor, WindowedInformation
 from .rls import SCHEMES, RlsBank
 
-__all__ = ["SopdtEstimate", "OnlineSopdt", "discrete_to_sopdt", "sopdt_to_regression", "to_physical"]
+__all__ = ["SopdtEstimate", "StartScales", "OnlineSopdt", "start_scales", "discrete_to_sopdt", "sopdt_to_regression", "to_physical"]
 
 _N = 5  # A0, A1, B1, B2, B3
 #: A candidate replaces the best one when its averaged squared prediction error is this much smaller.
 _SWITCH_MARGIN = 0.05
 #: f with 3f(1 − f) = 3/8: tap curvature −0.875·ΣB, the middle of the exact model's range.
 _PRIOR_FRACTION = (1.0 - math.sqrt(0.5)) / 2.0
+#: Start-up window (s) over which :func:`start_scales` measures the signals' scales.
+START_WINDOW_S = 2.0
+#: ``noise_std`` for u, y normalised by :func:`start_scales`: the 1 m/s² the estimator's
+#: prior was tuned against on the built-in knee record, whose band-passed y RMS is
+#: 0.868 mm, i.e. the same weight of the prior against the data, now relative to the
+#: output's RMS instead of to metres.
+NORMALISED_NOISE_STD = 1.0 / 0.868e-3
 
 
 @dataclass(frozen=True)
@@ -112,6 +129,82 @@ class SopdtEstimate:
     def values(self) -> dict[str, float]:
         """``b0``, ``a1``, ``a0``, ``delay_s``."""
         return {"b0": self.b0, "a1": self.a1, "a0": self.a0, "delay_s": self.delay_s}
+
+
+@dataclass(frozen=True)
+class StartScales:
+    """Scales of a record measured over its start (:func:`start_scales`).
+
+    ``u_rms``, ``y_rms``: RMS of the band-passed u and y over the first ``window_s``
+    (``n_samples``), in the record's units; ``b0``: the gain, in the record's units,
+    that gives the nominal poles and delay the output's RMS for that input;
+    ``band_hz`` the band-pass (None: none).
+    """
+
+    u_rms: float
+    y_rms: float
+    b0: float
+    window_s: float
+    n_samples: int
+    band_hz: tuple[float, float] | None
+
+    def nominal(self, model: Sopdt = REPORT_SOPDT) -> Sopdt:
+        """``model``'s poles and delay with this gain."""
+        return Sopdt(b0=self.b0, a1=model.a1, a0=model.a0, delay_s=model.delay_s)
+
+
+def _bandpass_sos(band_hz, dt_s: float) -> np.ndarray:
+    """The prefilter: order-2 Butterworth band-pass (4 poles), as second-order sections."""
+    return scipy.signal.butter(2, list(band_hz), btype="bandpass", fs=1.0 / dt_s, output="sos")
+
+
+def start_scales(u, y, *, dt_s: float, band_hz=(1.0, 60.0), window_s: float = START_WINDOW_S,
+                 nominal: Sopdt = REPORT_SOPDT) -> StartScales:
+    """Scales of u and y for :class:`OnlineSopdt` from the first ``window_s`` of a record.
+
+    Online in spirit: only the start-up window is used (what a controller would record
+    before switching the estimator on); the run itself then starts from the first
+    sample. u and y go through the estimator's band-pass (started in steady state, as
+    the estimator's), their RMS are the scales, and ``b0 = rms(y_f)/rms((G₁ u)_f)`` with
+    G₁ the nominal poles and delay at unit gain (exact ZOH, from rest) and the same
+    band-pass, so the prior is centred on the right order of magnitude (a gain from
+    RMS: no sign, and no fit of the poles). Scaling u by c_u and y by c_y scales
+    the RMS by c_u and c_y and b0 by c_y/c_u (linear filters), nothing else.
+
+    Raises
+    ------
+    ValueError
+        A window shorter than 10 samples, or u or y without any signal in the band over it.
+    """
+    from ..ident.sopdt import sopdt_discrete
+
+    dt = _check_positive("dt_s", dt_s)
+    win = _check_positive("window_s", window_s)
+    u = np.asarray(u, dtype=float).ravel()
+    y = np.asarray(y, dtype=float).ravel()
+    n = min(u.size, y.size, int(round(win / dt)))
+    if n < 10:
+        raise ValueError(f"the start-up window of {win:g} s holds {n} samples; at least 10 are needed for the scales")
+    num, den = sopdt_discrete(Sopdt(1.0, nominal.a1, nominal.a0, nominal.delay_s), dt_s=dt)
+    uw, yw = u[:n], y[:n]
+    g1 = scipy.signal.lfilter(num, den, uw)  # the nominal poles and delay at unit gain, from rest
+    if band_hz is not None:
+        sos = _bandpass_sos(band_hz, dt)
+        zi = scipy.signal.sosfilt_zi(sos)
+        uw, yw, g1 = (scipy.signal.sosfilt(sos, x, zi=zi * x[0])[0] for x in (uw, yw, g1))
+    u_rms, y_rms = float(np.sqrt(np.mean(uw * uw))), float(np.sqrt(np.mean(yw * yw)))
+    band = "" if band_hz is None else f" in the band {band_hz[0]:g}-{band_hz[1]:g} Hz"
+    for name, v, raw in (("input", u_rms, u[:n]), ("output", y_rms, y[:n])):
+        # a constant leaves rounding in the band: nothing, relative to the signal's own size
+        if not (math.isfinite(v) and v > 1e-9 * float(np.sqrt(np.mean(raw * raw)))):
+            raise ValueError(f"the {name} has no signal{band} over the first {n * dt:g} s: no scale to "
+                             "normalise it by")
+    g1_rms = float(np.sqrt(np.mean(g1 * g1)))
+    if not (math.isfinite(g1_rms) and g1_rms > 0):  # the nominal delay longer than the window
+        raise ValueError(f"the start-up window of {n * dt:g} s is too short for the nominal delay "
+                         f"{nominal.delay_s:g} s")
+    return StartScales(u_rms=u_rms, y_rms=y_rms, b0=y_rms / g1_rms, window_s=n * dt, n_samples=n,
+                       band_hz=None if band_hz is None else (float(band_hz[0]), float(band_hz[1])))
 
 
 def sopdt_to_regression(model: Sopdt, *, dt_s: float) -> tuple[np.ndarray, int]:
@@ -223,7 +316,17 @@ class OnlineSopdt:
         None: no prefilter.
     nominal : Sopdt
         Scale of the parameters and the initial estimate of every candidate (its
-        delay moved to the candidate's window); default the report's model.
+        delay moved to the candidate's window), b0 in the units of u and y; default the
+        report's model.
+    u_scale, y_scale : float
+        u and y are divided by these before anything else (default 1: the units of
+        the built-in knee, A and m); b0 is reported back in the units of u and y.
+        :func:`start_scales` measures them from a record's start.
+    noise_std : float
+        Standard deviation of the equation error (of Δ²y_f/dt², in units of
+        y/y_scale per s²) the RLS assumes: it sets the weight of the prior against the
+        data. Default 1 (1 m/s² with the default scales); with scales from
+        :func:`start_scales` use :data:`NORMALISED_NOISE_STD`.
     prior_relative_std : float
         Prior standard deviation of A0, A1, the tap sum and the tap asymmetry relative
         to their nominal size.
@@ -252,6 +355,7 @@ class OnlineSopdt:
 
     def __init__(self, *, dt_s: float, delay_range_s=(0.0, 0.02), forgetting: float | None = None,
                  scheme: str = "directional", band_hz=(1.0, 60.0), nominal: Sopdt = REPORT_SOPDT,
+                 u_scale: float = 1.0, y_scale: float = 1.0, noise_std: float = 1.0,
                  prior_relative_std: float = 10.0, curvature_std: float = 0.5, process_noise: float | None = None,
                  max_trace: float | None = None,
                  excitation_window_s: float | None = None, excitation_threshold: float = 0.1, freeze: bool = True,
@@ -272,6 +376,12 @@ class OnlineSopdt:
         b = self.candidates.size
         if not isinstance(nominal, Sopdt) or not (nominal.b0 > 0 and nominal.a1 > 0 and nominal.a0 > 0):
             raise ValueError("nominal must be a Sopdt with b0, a1, a0 > 0")
+        self.u_scale = _check_positive("u_scale", u_scale)
+        self.y_scale = _check_positive("y_scale", y_scale)
+        self._inv_u, self._inv_y = 1.0 / self.u_scale, 1.0 / self.y_scale
+        noise = _check_positive("noise_std", noise_std)
+        self._b0_unit = self.y_scale / self.u_scale  # normalised b0 -> record units
+        nominal = Sopdt(nominal.b0 / self._b0_unit, nominal.a1, nominal.a0, nominal.delay_s)
         prior = _check_positive("prior_relative_std", prior_relative_std)
         self.scheme = scheme
         if scheme == "kalman":
@@ -310,6 +420,7 @@ class OnlineSopdt:
         if max_trace is not None:
             rls_opts["max_trace"] = max_trace
         self._bank = RlsBank(b, _N, scheme=scheme, initial_covariance=self._prior_cov, theta0=theta_nom / scale,
+                             noise_variance=noise * noise,
                              **rls_opts)
 
         # the band-pass prefilter, run on plain floats (a few biquads: cheaper than numpy calls)
@@ -323,7 +434,7 @@ class OnlineSopdt:
                 raise ValueError(f"band_hz must be a pair (lo, hi) in Hz or None, got {band_hz!r}") from None
             if not (0 < f_lo < f_hi < 0.5 / dt):
                 raise ValueError(f"band_hz must satisfy 0 < lo < hi < Nyquist ({0.5 / dt:g} Hz), got {band_hz!r}")
-            sos = scipy.signal.butter(2, [f_lo, f_hi], btype="bandpass", fs=1.0 / dt, output="sos")
+            sos = _bandpass_sos((f_lo, f_hi), dt)
             self._sos = tuple(tuple(float(c) for c in (s[0], s[1], s[2], s[4], s[5])) for s in sos)
             self._zi_unit = scipy.signal.sosfilt_zi(sos)  # steady state for a unit constant input
             self.band_hz = (f_lo, f_hi)
@@ -391,10 +502,12 @@ class OnlineSopdt:
         return x
 
     def update(self, u: float, y: float) -> float:
-        """One sample; returns the best candidate's a-priori prediction error (of Δ²y_f/dt², m/s²)."""
+        """One sample; returns the best candidate's a-priori prediction error (of Δ²y_f/dt², in y_scale/s²)."""
         u, y = float(u), float(y)
         if not (math.isfinite(u) and math.isfinite(y)):
             raise ValueError(f"non-finite sample (u = {u}, y = {y})")
+        u *= self._inv_u
+        y *= self._inv_y
         if self._n_seen == 0 and self._sos:
             # start the filters in steady state for the first sample (no start-up step)
             for z, zi in zip(self._zu, self._zi_unit):
@@ -489,11 +602,11 @@ class OnlineSopdt:
 
     @property
     def bank(self) -> RlsBank:
-        """The RLS bank (read-only use: its θ are scaled by the nominal magnitudes)."""
+        """The RLS bank (read-only use: its θ are scaled by the nominal magnitudes, in normalised units)."""
         return self._bank
 
     def candidate_theta(self, index: int) -> np.ndarray:
-        """Regression parameters [A0, A1, B1, B2, B3] (unscaled) of bank entry ``index``."""
+        """Regression parameters [A0, A1, B1, B2, B3] of bank entry ``index`` (taps for u/u_scale → y/y_scale)."""
         return self._bank._theta[index] * self._scale
 
     def estimate(self) -> SopdtEstimate:
@@ -513,7 +626,7 @@ class OnlineSopdt:
                 if alt[4]:
                     res, m = alt, int(self.candidates[j])
         b0, a1, a0, delay, valid = res
-        return SopdtEstimate(b0=b0, a1=a1, a0=a0, delay_s=delay * self.dt_s, delay_samples=delay, candidate=m,
+        return SopdtEstimate(b0=b0 * self._b0_unit, a1=a1, a0=a0, delay_s=delay * self.dt_s, delay_samples=delay, candidate=m,
                              valid=valid, excited=excited, excitation_level=level, n_updates=self.n_updates)
 
 

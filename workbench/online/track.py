@@ -28,11 +28,22 @@ alarm is raised. With ``restart_on_change`` the estimator's covariance is restar
 at the alarm (:meth:`~workbench.online.sopdt.OnlineSopdt.restart`), so data from
 before the change stop biasing the new estimate at once instead of over a few
 memories of the forgetting.
+
+**What** :func:`track` **assumes, from the record's start.** sopdt: the scales of u and
+y (:func:`~workbench.online.sopdt.start_scales`: band-passed RMS over the first
+:data:`~workbench.online.sopdt.START_WINDOW_S` s, and a nominal b0 from them), so that
+the estimates do not depend on the record's units. physical: the input delay, given
+(``input_delay_s``), from the sidecar (``meta.delay_s``) or, failing both, found by
+:func:`~workbench.ident.identify.identify_physical`'s delay search on the same first
+seconds; never a silent zero. :attr:`Tracking.scales`, :attr:`Tracking.input_delay_s`
+and :attr:`Tracking.delay_source` say which.
 """
 
 from __future__ import annotations
 
+import dataclasses
 import math
+import sys
 import types
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass
@@ -40,15 +51,21 @@ from dataclasses import dataclass
 import numpy as np
 import pandas as pd
 
-from ..data import Record
+from ..data import Record, make_record
 from ..errors import FitError
 from ..params import KneeParams
 from .physical import OnlinePhysical
-from .sopdt import OnlineSopdt, to_physical
+from .sopdt import NORMALISED_NOISE_STD, START_WINDOW_S, OnlineSopdt, StartScales, start_scales, to_physical
 
-__all__ = ["CusumDetector", "Tracking", "run_online", "track", "MODELS", "convergence_time"]
+__all__ = ["CusumDetector", "Tracking", "run_online", "track", "MODELS", "DELAY_SOURCES", "convergence_time"]
 
 MODELS = ("sopdt", "physical")
+#: Where the physical model's input delay came from (:attr:`Tracking.delay_source`).
+DELAY_SOURCES = ("given", "sidecar", "estimated")
+#: Samples between updates of the progress bar (the loop's per-sample cost stays as it is).
+PROGRESS_EVERY = 4096
+#: Records longer than this (samples) get a progress bar from ``workbench track``.
+LONG_RECORD_SAMPLES = 200_000
 #: Rows per second of the estimate table when not given (the issue asks for >= 100).
 ROWS_PER_S = 100.0
 
@@ -157,7 +174,10 @@ class Tracking:
     sample (same keys). ``change_times_s``: onsets of the detected changes.
     ``excited_fraction``: share of the samples that updated the estimator.
     ``microseconds_per_sample``: wall time of the run divided by the samples
-    (estimator, read-outs and detector; machine dependent).
+    (estimator, read-outs and detector; machine dependent). :func:`track` only:
+    ``scales`` (sopdt) the start scales the estimator normalised by; ``input_delay_s``
+    and ``delay_source`` (physical; one of :data:`DELAY_SOURCES`) the delay used,
+    ``delay_window_s`` the start-up window it was estimated on (``estimated`` only).
     """
 
     model: str
@@ -169,6 +189,10 @@ class Tracking:
     dt_s: float
     every: int
     microseconds_per_sample: float
+    scales: StartScales | None = None
+    input_delay_s: float | None = None
+    delay_source: str | None = None
+    delay_window_s: float | None = None
 
     @property
     def keys(self) -> tuple[str, ...]:
@@ -177,7 +201,8 @@ class Tracking:
 
 def run_online(estimator, u, y, *, dt_s: float, t0_s: float = 0.0, every: int = 10, model: str | None = None,
                mapping: Callable[[object], Mapping[str, float]] | None = None, detector: CusumDetector | None = None,
-               restart_on_change: bool = True, keys: tuple[str, ...] | None = None) -> Tracking:
+               restart_on_change: bool = True, keys: tuple[str, ...] | None = None,
+               progress: bool = False) -> Tracking:
     """Feed ``estimator`` the samples ``(u[k], y[k])`` in order; keep its estimate every ``every`` samples.
 
     Parameters
@@ -201,6 +226,8 @@ def run_online(estimator, u, y, *, dt_s: float, t0_s: float = 0.0, every: int = 
         Restart the estimator's covariance at each alarm.
     keys : tuple of str, optional
         Which of the estimate's ``values()`` to keep (default all).
+    progress : bool
+        Draw a tqdm bar (samples) on stderr, updated every :data:`PROGRESS_EVERY` samples.
     """
     import time as _time
 
@@ -243,21 +270,35 @@ def run_online(estimator, u, y, *, dt_s: float, t0_s: float = 0.0, every: int = 
         diag.append(d)
         err_sum, err_n = 0.0, 0
 
+    bar = None
+    if progress:
+        from tqdm import tqdm
+
+        bar = tqdm(total=n, unit="sample", unit_scale=True, desc="track", file=sys.stderr, leave=False)
     start = _time.perf_counter()
-    for k in range(n):
-        e = update(ul[k], yl[k])
-        if e == e:
-            err_sum += e * e
-            err_n += 1
-            if not estimator.frozen:
-                updated += 1
-        if detector is not None:
-            # a frozen estimator's errors come from a model the data did not fit: not a reference
-            onset = detector.update(math.nan if estimator.frozen else e)
-            if onset is not None and restart_on_change:
-                estimator.restart()
-        if k % every == every - 1 or k == n - 1:
-            row(k)
+    try:
+        # in chunks, so the bar costs one update per chunk and nothing per sample
+        for k0 in range(0, n, PROGRESS_EVERY if bar is not None else max(n, 1)):
+            k1 = min(n, k0 + (PROGRESS_EVERY if bar is not None else n))
+            for k in range(k0, k1):
+                e = update(ul[k], yl[k])
+                if e == e:
+                    err_sum += e * e
+                    err_n += 1
+                    if not estimator.frozen:
+                        updated += 1
+                if detector is not None:
+                    # a frozen estimator's errors come from a model the data did not fit: not a reference
+                    onset = detector.update(math.nan if estimator.frozen else e)
+                    if onset is not None and restart_on_change:
+                        estimator.restart()
+                if k % every == every - 1 or k == n - 1:
+                    row(k)
+            if bar is not None:
+                bar.update(k1 - k0)
+    finally:
+        if bar is not None:
+            bar.close()
     elapsed = _time.perf_counter() - start
     estimates = pd.DataFrame(rows)
     if mapping is not None:  # rows before the first successful mapping lack the mapped columns
@@ -286,44 +327,78 @@ def _prefilter_band(record: Record) -> tuple[float, float]:
     return lo, hi
 
 
+def _delay_window(record: Record, u: np.ndarray, window_s: float) -> Record:
+    """The first ``window_s`` of ``record`` with input ``u`` (as given to the estimator), for the delay search."""
+    n = min(record.n_samples, max(int(round(window_s / record.dt_s)), 32))
+    return make_record(record.t[:n], {"u": u[:n], "y": np.asarray(record.y[:n], dtype=float)},
+                       band_hz=record.band_hz, intersample=record.intersample, source=record.source)
+
+
+def _physical_delay(record: Record, u: np.ndarray, *, input_delay_s: float | None, stiffness: bool,
+                    window_s: float) -> tuple[float, str, float | None]:
+    """The physical model's input delay, where it came from (``given``, ``sidecar``, ``estimated``) and the window (s)."""
+    if input_delay_s is not None:
+        return float(input_delay_s), "given", None
+    side = record.meta.get("delay_s") if isinstance(record.meta, Mapping) else None
+    if side is not None:
+        if isinstance(side, bool) or not isinstance(side, (int, float)) or not (math.isfinite(side) and side >= 0):
+            raise FitError(f"sidecar meta.delay_s must be a number >= 0 (s), got {side!r}", path=record.source)
+        return float(side), "sidecar", None
+    from ..ident.identify import identify_physical
+
+    # the batch estimator's own search over whole-sample shifts, on the start-up window only
+    window = _delay_window(record, u, window_s)
+    ident = identify_physical(window, stiffness=stiffness)
+    return float(ident.values["delay_s"]), "estimated", window.n_samples * window.dt_s
+
+
 def track(record: Record, *, model: str = "sopdt", forgetting: float | None = None,
           stiffness_nm_per_rad: float | None = None, spring_n_per_m: float | None = None,
-          input_gain_nm_per_a: float | None = None, no_stiffness: bool = False, input_delay_s: float = 0.0,
+          input_gain_nm_per_a: float | None = None, no_stiffness: bool = False, input_delay_s: float | None = None,
           params: KneeParams | None = None, rows_per_s: float = ROWS_PER_S, detect_changes: bool = True,
-          restart_on_change: bool = True, options: Mapping | None = None) -> Tracking:
+          restart_on_change: bool = True, start_window_s: float = START_WINDOW_S, progress: bool = False,
+          options: Mapping | None = None) -> Tracking:
     """Run the online estimator over ``record`` as if online (what ``workbench track`` does).
 
     Parameters
     ----------
     record : Record
-        Input ``record.u``, output ``record.y``. sopdt: current (A) → LVDT (m), a
-        zero-order-hold input; physical: force or torque (or a current scaled by
-        ``input_gain_nm_per_a``) → position.
+        Input ``record.u``, output ``record.y``. sopdt: a zero-order-hold input, any
+        units (the estimator normalises by the start's scales); physical: force or
+        torque (or a current scaled by ``input_gain_nm_per_a``) → position.
     model : {"sopdt", "physical"}
     forgetting : float, optional
         The estimator's forgetting factor (default: the estimator's).
     stiffness_nm_per_rad, spring_n_per_m, input_gain_nm_per_a : float, optional
         sopdt: at most one, to map every row to mass (inertia, kg·m²), damping and
-        stiffness (:func:`~workbench.online.sopdt.to_physical`). physical: only the
-        input gain (scales the input).
+        stiffness (:func:`~workbench.online.sopdt.to_physical`; needs u in A and y
+        in m). physical: only the input gain (scales the input).
     no_stiffness : bool
         physical: leave out the K q term.
-    input_delay_s : float
-        physical: the known delay from input to motion (s).
+    input_delay_s : float, optional
+        physical: the known delay from input to motion (s; 0 is a known zero delay).
+        None: the sidecar's ``meta.delay_s``, else estimated on the start-up window by
+        :func:`~workbench.ident.identify.identify_physical`. sopdt: not allowed (it
+        estimates the delay).
     rows_per_s : float
         Rows of the estimate table per second of record (at least one per sample
         period; default 100).
     detect_changes, restart_on_change : bool
         Run the CUSUM detector; restart the estimator at each detected change.
+    start_window_s : float
+        The start-up window (s): sopdt scales, physical delay search.
+    progress : bool
+        A tqdm bar on stderr over the samples (:func:`run_online`).
     options : Mapping, optional
         Further keyword options of the estimator (:class:`OnlineSopdt`,
-        :class:`OnlinePhysical`).
+        :class:`OnlinePhysical`); for sopdt, ``u_scale``, ``y_scale``, ``nominal`` and
+        ``noise_std`` given here replace the ones from the start's scales.
 
     Raises
     ------
     FitError
-        Options that do not apply to the model, a non-ZOH record for sopdt, or
-        estimator options it rejects.
+        Options that do not apply to the model, a non-ZOH record for sopdt, a start
+        without signal, or estimator options it rejects.
     """
     if model not in MODELS:
         raise FitError(f"model must be one of {', '.join(MODELS)}, got {model!r}")
@@ -333,6 +408,10 @@ def track(record: Record, *, model: str = "sopdt", forgetting: float | None = No
         raise FitError(f"give at most one of --stiffness, --spring and --input-gain (got {', '.join(given)})")
     if not (isinstance(rows_per_s, (int, float)) and math.isfinite(rows_per_s) and rows_per_s > 0):
         raise ValueError(f"rows_per_s must be > 0, got {rows_per_s!r}")
+    if input_delay_s is not None and not (isinstance(input_delay_s, (int, float, np.floating))
+                                          and not isinstance(input_delay_s, bool)
+                                          and math.isfinite(input_delay_s) and input_delay_s >= 0):
+        raise FitError(f"the input delay must be a finite number >= 0 (s), got {input_delay_s!r}")
     dt = record.dt_s
     every = max(1, int(math.floor(record.fs_hz / rows_per_s)))
     opts = dict(options or {})
@@ -340,16 +419,24 @@ def track(record: Record, *, model: str = "sopdt", forgetting: float | None = No
         opts["forgetting"] = forgetting
     u = np.asarray(record.u, dtype=float)
     y = np.asarray(record.y, dtype=float)
+    extra = {}
     try:
         if model == "sopdt":
             if no_stiffness:
                 raise FitError("--no-stiffness applies to the physical model only")
-            if input_delay_s:
+            if input_delay_s is not None:
                 raise FitError("--delay applies to the physical model; the sopdt model estimates the delay")
             if record.intersample != "zoh":
                 raise FitError(f"the online SOPDT estimator assumes a zero-order-hold input (the rig's DAC); this "
                                f"record's intersample behaviour is '{record.intersample}'", path=record.source)
             opts.setdefault("band_hz", _prefilter_band(record))
+            scales = start_scales(u, y, dt_s=dt, band_hz=opts["band_hz"], window_s=start_window_s,
+                                  **({"nominal": opts["nominal"]} if "nominal" in opts else {}))
+            opts.setdefault("u_scale", scales.u_rms)
+            opts.setdefault("y_scale", scales.y_rms)
+            opts.setdefault("nominal", scales.nominal())
+            opts.setdefault("noise_std", NORMALISED_NOISE_STD)
+            extra["scales"] = scales
             estimator = OnlineSopdt(dt_s=dt, **opts)
             mapping = None
             if given:
@@ -367,14 +454,18 @@ def track(record: Record, *, model: str = "sopdt", forgetting: float | None = No
                 u = u * float(input_gain_nm_per_a)
             if record.band_hz and "cutoff_hz" not in opts:
                 opts["cutoff_hz"] = min(2.0 * record.band_hz[1], 0.4 * record.fs_hz)
-            estimator = OnlinePhysical(dt_s=dt, stiffness=not no_stiffness, input_delay_s=input_delay_s, **opts)
+            delay, source, window = _physical_delay(record, u, input_delay_s=input_delay_s, stiffness=not no_stiffness,
+                                            window_s=start_window_s)
+            extra.update(input_delay_s=delay, delay_source=source, delay_window_s=window)
+            estimator = OnlinePhysical(dt_s=dt, stiffness=not no_stiffness, input_delay_s=delay, **opts)
             mapping = None
             keys = ("mass", "damping", "coulomb") + (() if no_stiffness else ("stiffness",)) + ("offset",)
     except (TypeError, ValueError) as exc:
         raise FitError(str(exc), path=record.source) from None
     detector = CusumDetector(dt_s=dt) if detect_changes else None
-    return run_online(estimator, u, y, dt_s=dt, t0_s=float(record.t[0]), every=every, model=model, mapping=mapping,
-                      detector=detector, restart_on_change=restart_on_change, keys=keys)
+    tr = run_online(estimator, u, y, dt_s=dt, t0_s=float(record.t[0]), every=every, model=model, mapping=mapping,
+                    detector=detector, restart_on_change=restart_on_change, keys=keys, progress=progress)
+    return dataclasses.replace(tr, **extra)
 
 
 def convergence_time(t, x, *, after_s: float, target: float, tolerance: float) -> float:
