@@ -332,9 +332,15 @@ def _cmd_track(args) -> int:
         atomic_write_text(args.csv, tr.estimates.to_csv(index=False, float_format="%.10g"))
         print(f"wrote {args.csv} ({len(tr.estimates)} rows)")
     if args.json is not None:
+        assumed = {}
+        if tr.scales is not None:
+            assumed["scales"] = {"u_rms": tr.scales.u_rms, "y_rms": tr.scales.y_rms, "nominal_b0": tr.scales.b0,
+                                 "window_s": tr.scales.window_s}
+        if tr.input_delay_s is not None:
+            assumed.update(input_delay_s=tr.input_delay_s, delay_source=tr.delay_source)
         atomic_write_json(args.json, {"model": tr.model, "data": str(args.data), **tr.final,
                                       "change_times_s": list(tr.change_times_s),
-                                      "excited_fraction": tr.excited_fraction})
+                                      "excited_fraction": tr.excited_fraction, **assumed})
         print(f"wrote {args.json}")
     return 0
 

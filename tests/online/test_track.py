@@ -229,9 +229,9 @@ def test_progress_bar_on_long_records_only_on_a_terminal_and_not_with_quiet(caps
 
     import workbench.online.track as online_track
 
-    rec = linear_record(4)
+    rec = linear_record(2)
     tr = run_online(OnlineSopdt(dt_s=DT), rec.u, rec.y, dt_s=DT, progress=True)
-    assert "sample" in capsys.readouterr().err and len(tr.estimates) == 400
+    assert "sample" in capsys.readouterr().err and len(tr.estimates) == 200
     path = tmp_path / "rec.csv"
     write_record(path, rec)
     monkeypatch.setattr(online_track, "LONG_RECORD_SAMPLES", 1000)  # this record counts as long
@@ -243,3 +243,23 @@ def test_progress_bar_on_long_records_only_on_a_terminal_and_not_with_quiet(caps
     monkeypatch.setattr(online_track, "LONG_RECORD_SAMPLES", 200_000)
     monkeypatch.setattr(sys.stderr, "isatty", lambda: True)
     assert main(["track", str(path)]) == 0 and capsys.readouterr().err == ""  # a short record: no bar
+
+
+def test_a_start_at_rest_makes_the_start_up_window_longer():
+    # 2.5 s at rest (u = 0, the knee at its rest position) before the knee record's first 4 s:
+    # the first 2 s hold no input, so neither scales nor the delay search can be made on them;
+    # the window doubles to 4 s. Reference: the same 7 ms and, for sopdt, the scales measured
+    # with scipy's band-pass on that window (in test_sopdt), here only the window length.
+    rec = knee_start(4.0, output="theta")
+    rest = 2500
+    n = rest + rec.n_samples
+    pad = {"u": np.r_[np.zeros(rest), rec.u], "theta": np.r_[np.zeros(rest), rec.y],
+           "y": np.r_[np.zeros(rest), read_record(KNEE).y[:rec.n_samples]]}
+    padded = make_record(np.arange(n) * DT, pad, output="theta", band_hz=rec.band_hz)
+    tr = track(padded, model="physical", input_gain_nm_per_a=0.3957)
+    assert (tr.delay_source, tr.delay_window_s, tr.input_delay_s) == ("estimated", 4.0, pytest.approx(0.007))
+    sop = track(make_record(padded.t, pad, output="y", band_hz=rec.band_hz))
+    assert sop.scales.window_s == 4.0 and sop.excited_fraction > 0.5
+    with pytest.raises(FitError, match="give it with --delay"):
+        still = make_record(padded.t[:3000], {"u": np.zeros(3000), "theta": np.zeros(3000)}, output="theta")
+        track(still, model="physical")

@@ -169,12 +169,14 @@ def start_scales(u, y, *, dt_s: float, band_hz=(1.0, 60.0), window_s: float = ST
     G₁ the nominal poles and delay at unit gain (exact ZOH, from rest) and the same
     band-pass, so the prior is centred on the right order of magnitude (a gain from
     RMS: no sign, and no fit of the poles). Scaling u by c_u and y by c_y scales
-    the RMS by c_u and c_y and b0 by c_y/c_u (linear filters), nothing else.
+    the RMS by c_u and c_y and b0 by c_y/c_u (linear filters), nothing else. While u or
+    y has no signal in the window (a start at rest) the window doubles, up to the
+    whole record; :attr:`StartScales.window_s` is the one used.
 
     Raises
     ------
     ValueError
-        A window shorter than 10 samples, or u or y without any signal in the band over it.
+        A window shorter than 10 samples, or u or y without any signal in the band over the whole record.
     """
     from ..ident.sopdt import sopdt_discrete
 
@@ -182,23 +184,29 @@ def start_scales(u, y, *, dt_s: float, band_hz=(1.0, 60.0), window_s: float = ST
     win = _check_positive("window_s", window_s)
     u = np.asarray(u, dtype=float).ravel()
     y = np.asarray(y, dtype=float).ravel()
-    n = min(u.size, y.size, int(round(win / dt)))
+    n_all = min(u.size, y.size)
+    n = min(n_all, int(round(win / dt)))
     if n < 10:
         raise ValueError(f"the start-up window of {win:g} s holds {n} samples; at least 10 are needed for the scales")
     num, den = sopdt_discrete(Sopdt(1.0, nominal.a1, nominal.a0, nominal.delay_s), dt_s=dt)
-    uw, yw = u[:n], y[:n]
-    g1 = scipy.signal.lfilter(num, den, uw)  # the nominal poles and delay at unit gain, from rest
-    if band_hz is not None:
-        sos = _bandpass_sos(band_hz, dt)
-        zi = scipy.signal.sosfilt_zi(sos)
-        uw, yw, g1 = (scipy.signal.sosfilt(sos, x, zi=zi * x[0])[0] for x in (uw, yw, g1))
-    u_rms, y_rms = float(np.sqrt(np.mean(uw * uw))), float(np.sqrt(np.mean(yw * yw)))
+    sos = None if band_hz is None else _bandpass_sos(band_hz, dt)
     band = "" if band_hz is None else f" in the band {band_hz[0]:g}-{band_hz[1]:g} Hz"
-    for name, v, raw in (("input", u_rms, u[:n]), ("output", y_rms, y[:n])):
+    while True:
+        uw, yw = u[:n], y[:n]
+        g1 = scipy.signal.lfilter(num, den, uw)  # the nominal poles and delay at unit gain, from rest
+        if sos is not None:
+            zi = scipy.signal.sosfilt_zi(sos)
+            uw, yw, g1 = (scipy.signal.sosfilt(sos, x, zi=zi * x[0])[0] for x in (uw, yw, g1))
+        u_rms, y_rms = float(np.sqrt(np.mean(uw * uw))), float(np.sqrt(np.mean(yw * yw)))
         # a constant leaves rounding in the band: nothing, relative to the signal's own size
-        if not (math.isfinite(v) and v > 1e-9 * float(np.sqrt(np.mean(raw * raw)))):
-            raise ValueError(f"the {name} has no signal{band} over the first {n * dt:g} s: no scale to "
-                             "normalise it by")
+        silent = [name for name, v, raw in (("input", u_rms, u[:n]), ("output", y_rms, y[:n]))
+                  if not (math.isfinite(v) and v > 1e-9 * float(np.sqrt(np.mean(raw * raw))))]
+        if not silent:
+            break
+        if n == n_all:
+            raise ValueError(f"the {silent[0]} has no signal{band} over the whole record ({n * dt:g} s): no scale "
+                             "to normalise it by")
+        n = min(n_all, 2 * n)  # a start at rest: wait for the signal
     g1_rms = float(np.sqrt(np.mean(g1 * g1)))
     if not (math.isfinite(g1_rms) and g1_rms > 0):  # the nominal delay longer than the window
         raise ValueError(f"the start-up window of {n * dt:g} s is too short for the nominal delay "

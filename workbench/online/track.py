@@ -35,7 +35,8 @@ y (:func:`~workbench.online.sopdt.start_scales`: band-passed RMS over the first
 the estimates do not depend on the record's units. physical: the input delay, given
 (``input_delay_s``), from the sidecar (``meta.delay_s``) or, failing both, found by
 :func:`~workbench.ident.identify.identify_physical`'s delay search on the same first
-seconds; never a silent zero. :attr:`Tracking.scales`, :attr:`Tracking.input_delay_s`
+seconds (doubled until they separate the parameters, e.g. after a start at rest);
+never a silent zero. :attr:`Tracking.scales`, :attr:`Tracking.input_delay_s`
 and :attr:`Tracking.delay_source` say which.
 """
 
@@ -346,10 +347,21 @@ def _physical_delay(record: Record, u: np.ndarray, *, input_delay_s: float | Non
         return float(side), "sidecar", None
     from ..ident.identify import identify_physical
 
-    # the batch estimator's own search over whole-sample shifts, on the start-up window only
-    window = _delay_window(record, u, window_s)
-    ident = identify_physical(window, stiffness=stiffness)
-    return float(ident.values["delay_s"]), "estimated", window.n_samples * window.dt_s
+    # the batch estimator's own search over whole-sample shifts, on the start-up window; a start
+    # that does not yet separate the parameters (the axis at rest) makes the wait longer: the
+    # window doubles until the search can be made (at worst the whole record)
+    w = float(window_s)
+    while True:
+        window = _delay_window(record, u, w)
+        try:
+            ident = identify_physical(window, stiffness=stiffness)
+        except FitError as exc:
+            if window.n_samples < record.n_samples:
+                w *= 2.0
+                continue
+            raise FitError(f"cannot estimate the input delay ({exc.problem}); give it with --delay",
+                           path=record.source) from None
+        return float(ident.values["delay_s"]), "estimated", window.n_samples * window.dt_s
 
 
 def track(record: Record, *, model: str = "sopdt", forgetting: float | None = None,
@@ -378,7 +390,8 @@ def track(record: Record, *, model: str = "sopdt", forgetting: float | None = No
     input_delay_s : float, optional
         physical: the known delay from input to motion (s; 0 is a known zero delay).
         None: the sidecar's ``meta.delay_s``, else estimated on the start-up window by
-        :func:`~workbench.ident.identify.identify_physical`. sopdt: not allowed (it
+        :func:`~workbench.ident.identify.identify_physical` (the window doubled until it
+        determines the model; :attr:`Tracking.delay_window_s`). sopdt: not allowed (it
         estimates the delay).
     rows_per_s : float
         Rows of the estimate table per second of record (at least one per sample
