@@ -172,3 +172,98 @@ def test_committed_datasets_are_what_the_command_makes(tmp_path):
     make_dataset("all", tmp_path, seed=0)
     for f in sorted((REPO / "datasets").glob("*.csv")) + sorted((REPO / "datasets").glob("*.json")):
         assert (tmp_path / f.name).read_bytes() == f.read_bytes(), f.name
+
+
+# --------------------------------------------------------------------------- issue 10: one-line messages, early checks
+
+EMPS = REPO / "datasets" / "emps" / "DATA_EMPS.mat"
+
+
+def _constant_input(tmp_path, value):
+    import pandas as pd
+
+    frame = pd.read_csv(DATA, dtype=float)
+    frame["u"] = value
+    path = tmp_path / "flat.csv"
+    frame.to_csv(path, index=False)
+    return path
+
+
+def test_constant_input_is_one_line_not_a_scipy_warning(tmp_path):
+    # a subprocess: pytest would swallow the RuntimeWarning that scipy's coherence printed before
+    path = _constant_input(tmp_path, 0.5)
+    proc = subprocess.run([sys.executable, "-m", "workbench", "identify", str(path)], capture_output=True, text=True,
+                          cwd=REPO)
+    assert proc.returncode == 2
+    assert proc.stderr.count("\n") == 1 and "RuntimeWarning" not in proc.stderr
+    assert proc.stderr == f"workbench: error: {path}: input 'u' is constant (0.5 everywhere): no excitation\n"
+
+
+def test_constant_input_frf_raises_before_scipy_divides():
+    import warnings
+
+    from workbench.errors import FitError
+    from workbench.ident.frf import frf_welch
+
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")  # the old code's RuntimeWarning becomes a failure here
+        with pytest.raises(FitError, match="the input is constant"):
+            frf_welch(np.zeros(4096), np.random.default_rng(0).standard_normal(4096), fs_hz=1000.0)
+
+
+@pytest.mark.parametrize("model", ["sopdt", "physical"])
+def test_constant_input_refused_by_identify(capsys, tmp_path, model):
+    # the physical model fitted it with exit 0 (fit -4e13 %)
+    code, _, err = run_cli(capsys, "identify", str(_constant_input(tmp_path, 0.0)), "--model", model)
+    assert code == 2 and err.count("\n") == 1 and "no excitation" in err
+
+
+@pytest.mark.parametrize("value, shown", [(0.0, "0"), (0.5, "0.5")])
+def test_info_warns_on_a_constant_input(capsys, tmp_path, value, shown):
+    code, out, err = run_cli(capsys, "info", str(_constant_input(tmp_path, value)))
+    assert code == 0 and "samples at 1000 Hz" in out
+    assert err == f"warning: {tmp_path / 'flat.csv'}: input 'u' is constant ({shown} everywhere): no excitation\n"
+
+
+def test_band_above_nyquist_refused_on_the_command_line(capsys):
+    code, out, err = run_cli(capsys, "identify", str(DATA), "--band", "5", "600")
+    assert code == 2 and out == ""
+    assert err == f"workbench: error: {DATA}: --band upper edge 600 Hz is above Nyquist (500 Hz)\n"
+
+
+def test_same_column_message_names_the_columns_not_the_sidecar(capsys):
+    code, _, err = run_cli(capsys, "info", str(DATA), "--input", "y", "--output", "y")
+    assert code == 2
+    assert err == f"workbench: error: {DATA}: input and output are the same column 'y'\n"
+
+
+def test_time_as_input_says_it_is_the_time_axis(capsys):
+    code, _, err = run_cli(capsys, "info", str(DATA), "--input", "time")
+    assert code == 2 and err.count("\n") == 1 and "missing" not in err
+    assert f"{DATA}: 'time' is the time axis, not a signal: choose the input among u, y, theta" in err
+
+
+def test_retune_on_emps_fails_fast_naming_the_file(capsys):
+    import time
+
+    start = time.perf_counter()
+    code, _, err = run_cli(capsys, "retune", str(EMPS), "--spring", "70e3")
+    elapsed = time.perf_counter() - start
+    assert code == 2 and err.count("\n") == 1
+    assert err.startswith(f"workbench: error: {EMPS}: not an open-loop knee record (a closed-loop EMPS record)")
+    assert "input 'force' is in N" in err
+    assert elapsed < 15.0  # the refusal comes before the fit (which took 46-65 s)
+
+
+def test_mat_variables_said_in_info_and_identify(capsys, tmp_path):
+    import scipy.io
+
+    rec = read_record(DATA)
+    path = tmp_path / "knee.mat"
+    scipy.io.savemat(path, {"t": rec.t[:, None], "u": rec.u[:, None], "y": rec.y[:, None], "notes": "rig 2"})
+    code, out, _ = run_cli(capsys, "info", str(path))
+    assert code == 0
+    assert "  read t, u, y from the .mat file (input 'u', output 'y'); ignored: notes" in out.splitlines()
+    code, out, _ = run_cli(capsys, "identify", str(path))
+    assert code == 0
+    assert out.splitlines()[0] == f"{path}: read t, u, y from the .mat file (input 'u', output 'y'); ignored: notes"

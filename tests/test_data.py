@@ -1,6 +1,7 @@
 """Tests for workbench.data: the CSV + JSON sidecar record format."""
 
 import json
+from pathlib import Path
 
 import numpy as np
 import pandas as pd
@@ -16,7 +17,9 @@ N = 200
 def _signals(n=N, seed=0):
     rng = np.random.default_rng(seed)
     t = np.arange(n) / FS
-    return t, {"u": rng.standard_normal(n), "y": rng.standard_normal(n) * 1e-7, "w": rng.standard_normal(n) * 1e9}
+    # u and w (inputs in some tests) repeat every 50 samples, as period_samples = 50 says (the reader checks it)
+    u, w = (np.tile(rng.standard_normal(50), -(-n // 50))[:n] for _ in range(2))
+    return t, {"u": u, "y": rng.standard_normal(n) * 1e-7, "w": w * 1e9}
 
 
 def _record(**kw):
@@ -64,7 +67,7 @@ def test_round_trip_bit_exact(tmp_path):
     assert list(back.signals) == ["u", "y", "w"]
     for name in rec.signals:
         np.testing.assert_array_equal(back.signals[name].view(np.int64), rec.signals[name].view(np.int64))
-    assert dict(back.units) == {"time": "s", "u": "N m", "y": "rad", "w": "rad/s"}
+    assert dict(back.units) == {"time": "s", "u": "N·m", "y": "rad", "w": "rad/s"}  # "N m" in SI spelling
     assert back.intersample == "foh"
     assert back.band_hz == (0.5, 120.0)
     assert (back.period_samples, back.n_periods) == (50, 4)
@@ -310,7 +313,8 @@ def test_binary_file(tmp_path):
         ('{"band_hz": [10, 600]}', "above Nyquist"),
         ('{"band_hz": [10]}', "band_hz must be [lo, hi]"),
         ('{"units": {"z": "m"}}', "units given for unknown column 'z'"),
-        ('{"units": {"time": "ms"}}', "time must be in seconds"),
+        ('{"units": {"time": "m"}}', "column 'time': unit 'm' is not a time unit"),
+        ('{"units": {"y": "furlong"}}', "column 'y': unit 'furlong' cannot be converted to SI"),
         ('{"fs": 1000}', "unknown sidecar key 'fs'"),
         ('{"input": "y", "output": "y"}', "input and output are the same column 'y'"),
         ('{"meta": 3}', "meta must be a mapping"),
@@ -381,3 +385,85 @@ def test_write_requires_csv_suffix(tmp_path):
     with pytest.raises(DataError):
         write_record(tmp_path / "rec.dat", _record())
     assert isinstance(_record(), Record)
+
+
+# --------------------------------------------------------------------------- issue 10: periods, roles, .mat variables
+
+KNEE = Path(__file__).resolve().parent.parent / "datasets" / "knee_multisine_5_30hz.csv"
+
+
+def _knee_with_sidecar(tmp_path, *, noise=0.0, **side_changes):
+    frame = pd.read_csv(KNEE, dtype=float)
+    frame["u"] += noise * frame["u"].std() * np.random.default_rng(0).standard_normal(len(frame))
+    side = json.loads(sidecar_path(KNEE).read_text())
+    side.update(side_changes)
+    path = tmp_path / "knee.csv"
+    frame.to_csv(path, index=False, float_format="%.17g")
+    sidecar_path(path).write_text(json.dumps(side))
+    return path
+
+
+def test_sidecar_period_contradicting_the_input_is_refused(tmp_path):
+    # 2000-sample multisine; 1000 divides the 22000 samples but half periods of a random-phase
+    # multisine are unrelated (mismatch about 100 % of the rms)
+    path = _knee_with_sidecar(tmp_path, period_samples=1000, n_periods=22)
+    with pytest.raises(DataError) as exc:
+        read_record(path)
+    msg = _assert_one_line_naming(exc, "knee.json")
+    assert "period_samples = 1000 contradicts the data: input 'u' does not repeat every 1000 samples" in msg
+
+
+def test_sidecar_period_allows_for_input_noise(tmp_path):
+    # input noise 10 % of its rms: successive periods differ by about 10 %, well below PERIOD_MISMATCH
+    rec = read_record(_knee_with_sidecar(tmp_path, noise=0.1))
+    assert rec.period_samples == 2000
+
+
+def test_time_is_the_axis_not_a_signal(tmp_path):
+    path = write_record(tmp_path / "rec.csv", _record())
+    for kw in (dict(input="time"), dict(output="time")):
+        with pytest.raises(DataError) as exc:
+            read_record(path, **kw)
+        msg = _assert_one_line_naming(exc, "rec.csv")  # the caller chose it, not the sidecar
+        assert "'time' is the time axis, not a signal" in msg and "missing" not in msg
+
+
+def test_same_column_from_the_caller_does_not_blame_the_sidecar(tmp_path):
+    path = write_record(tmp_path / "rec.csv", _record())
+    with pytest.raises(DataError) as exc:
+        read_record(path, input="y", output="y")
+    msg = _assert_one_line_naming(exc, "rec.csv")
+    assert "rec.json" not in msg and "input and output are the same column 'y'" in msg
+
+
+def _save_mat(path, **values):
+    import scipy.io
+
+    scipy.io.savemat(path, values)
+    return path
+
+
+def test_mat_variables_used_and_ignored(tmp_path):
+    from workbench.data import mat_variables_line, read_mat_record
+
+    t = np.arange(100)[:, None] * 1e-3
+    path = _save_mat(tmp_path / "g.mat", t=t, u=np.sin(30 * t), y=np.cos(30 * t), gain=np.array([[2.0]]),
+                     label="rig 2", image=np.ones((4, 4)))
+    rec = read_mat_record(path)
+    assert rec.meta["mat_variables"] == ["t", "u", "y", "gain"] and rec.meta["ignored_variables"] == ["image", "label"]
+    assert mat_variables_line(rec) == "read t, u, y, gain from the .mat file (input 'u', output 'y'); ignored: image, label"
+
+
+def test_emps_mat_extra_variables_are_named(tmp_path):
+    import scipy.io
+
+    from workbench.data import read_mat_record
+
+    emps = Path(__file__).resolve().parent.parent / "datasets" / "emps" / "DATA_EMPS.mat"
+    values = {k: v for k, v in scipy.io.loadmat(emps).items() if not k.startswith("__")}
+    rec = read_mat_record(_save_mat(tmp_path / "e.mat", **values, notes="x", qm_filtered=values["qm"]))
+    assert rec.meta["ignored_variables"] == ["notes", "qm_filtered"]  # was dropped without a word
+    assert rec.meta["mat_variables"] == ["t", "qm", "qg", "vir", "gtau", "kp", "kv"]
+    with pytest.raises(DataError) as exc:
+        read_mat_record(tmp_path / "e.mat", input="t")
+    assert "'t' is the time axis, not a signal" in _assert_one_line_naming(exc, "e.mat")

@@ -40,12 +40,22 @@ def whole_number(name: str, value, minimum: int) -> int:
     return int(v)
 
 
-def band_pair(band_hz) -> tuple[float, float]:
-    """``band_hz`` as a finite pair (lo, hi) with 0 <= lo <= hi (ValueError otherwise)."""
+#: A band edge may exceed Nyquist by float noise only (fs from a time axis is not exact).
+NYQUIST_RTOL = 1e-6
+
+
+def band_pair(band_hz, *, fs_hz: float | None = None, name: str = "band_hz") -> tuple[float, float]:
+    """``band_hz`` as a finite pair (lo, hi) with 0 <= lo <= hi (ValueError otherwise).
+
+    With ``fs_hz``, ``hi`` must not exceed Nyquist ``fs_hz / 2``; ``name`` is what the
+    messages call the band (``"--band"`` on the command line).
+    """
     try:
         lo, hi = (float(b) for b in band_hz)
     except (TypeError, ValueError):
-        raise ValueError(f"band_hz must be a pair (lo, hi) in Hz, got {band_hz!r}") from None
+        raise ValueError(f"{name} must be a pair (lo, hi) in Hz, got {band_hz!r}") from None
     if not (math.isfinite(lo) and math.isfinite(hi) and 0.0 <= lo <= hi):
-        raise ValueError(f"band_hz must satisfy 0 <= lo <= hi, got {band_hz!r}")
+        raise ValueError(f"{name} must satisfy 0 <= lo <= hi, got {band_hz!r}")
+    if fs_hz is not None and hi > fs_hz / 2 * (1 + NYQUIST_RTOL):
+        raise ValueError(f"{name} upper edge {hi:g} Hz is above Nyquist ({fs_hz / 2:g} Hz)")
     return lo, hi

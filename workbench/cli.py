@@ -51,6 +51,55 @@ def _warn(message: str) -> None:
     print("warning: " + " ".join(str(message).split()), file=sys.stderr)
 
 
+def _record_warnings(rec, args) -> None:
+    """Checks of a record just read, before any work: a ``warning:`` line per finding, refusals as one-line errors.
+
+    ``args.command`` decides: ``info`` only warns; ``identify``, ``track`` and ``retune`` refuse
+    a constant input and a ``--band`` above Nyquist; ``retune`` refuses a clipped record
+    (unless ``--force``) and one whose units contradict current (A) -> LVDT (m).
+    """
+    from ._checks import band_pair
+    from .data import clipping, excitation_problem, mat_variables_line, unit_mismatch
+    from .errors import DataError
+
+    cmd, path = args.command, args.data
+    problem = excitation_problem(rec)
+    if problem is not None:
+        if cmd == "info":
+            _warn(f"{path}: {problem}")
+        else:
+            raise DataError(problem, path=path)
+    if getattr(args, "band", None) is not None:
+        try:
+            band_pair(_band(args.band), fs_hz=rec.fs_hz, name="--band")
+        except ValueError as exc:
+            raise DataError(str(exc), path=path) from None
+    clipped = clipping(rec)
+    if clipped and cmd == "retune" and not args.force:
+        raise DataError(f"refusing to retune on a clipped record (--force to go on): {clipped[0]}", path=path)
+    for w in clipped:
+        _warn(f"{path}: {w}")
+    mapping = cmd == "retune" or any(getattr(args, k, None) is not None for k in ("spring", "stiffness", "input_gain"))
+    if mapping:
+        # retune and the SOPDT mapping go from current to the LVDT; the physical model to a position
+        retune_like = cmd == "retune" or getattr(args, "model", "sopdt") == "sopdt"
+        missing, wrong = unit_mismatch(rec, input_units=("A",), output_units=("m",) if retune_like else ("m", "rad"))
+        need = "input in A and output in m" + ("" if retune_like else " or rad")
+        if wrong and cmd == "retune":
+            closed = " (a closed-loop EMPS record)" if rec.meta.get("format") == "EMPS" else ""
+            raise DataError(f"not an open-loop knee record{closed}: retune needs the {need}, but "
+                            f"{' and '.join(wrong)}", path=path)
+        if wrong:
+            _warn(f"{path}: the physical mapping assumes the {need}, but {' and '.join(wrong)}")
+        if missing:
+            _warn(f"{path}: the physical mapping assumes SI units, the {need}, but {' and '.join(missing)} "
+                  f"(give 'units' in the sidecar)")
+    if cmd == "identify":
+        line = mat_variables_line(rec)
+        if line is not None:
+            print(f"{path}: {line}")
+
+
 class _Parser(argparse.ArgumentParser):
     """argparse with one-line errors (its default prints the whole usage first)."""
 
@@ -100,10 +149,16 @@ def _cmd_info(args) -> int:
     from .data import read_any
 
     rec = read_any(args.data, input=args.input, output=args.output)
+    _record_warnings(rec, args)
     print(f"{args.data}: {rec.n_samples} samples at {rec.fs_hz:g} Hz ({rec.n_samples * rec.dt_s:g} s), "
           f"input '{rec.input}', output '{rec.output}', intersample {rec.intersample}")
-    cols = ", ".join(f"{k} [{rec.units.get(k, '?')}]" for k in rec.signals)
+    cols = ", ".join(f"{k} [{rec.units.get(k, '?')}"
+                     + (f", file: {rec.units_file[k]}" if rec.units_file.get(k, rec.units.get(k)) != rec.units.get(k)
+                        else "") + "]" for k in rec.signals)
     print(f"  columns: {cols}")
+    if rec.meta.get("mat_variables") is not None:
+        from .data import mat_variables_line
+        print(f"  {mat_variables_line(rec)}")
     if rec.period_samples:
         print(f"  periodic: {rec.n_periods} periods of {rec.period_samples} samples")
     if rec.band_hz:
@@ -164,6 +219,7 @@ def _cmd_identify(args) -> int:
     if args.json is not None:
         check_writable(args.json, force=args.force)
     rec = read_any(args.data, input=args.input, output=args.output)
+    _record_warnings(rec, args)
     band = _band(args.band)
     ident = identify_record(rec, model=args.model, band_hz=band,
                             stiffness_nm_per_rad=args.stiffness, spring_n_per_m=args.spring,
@@ -184,6 +240,7 @@ def _cmd_retune(args) -> int:
     if args.json is not None:
         check_writable(args.json, force=args.force)
     rec = read_any(args.data, input=args.input, output=args.output)
+    _record_warnings(rec, args)
     r = retune(rec, spring_n_per_m=args.spring, stiffness_nm_per_rad=args.stiffness)
     v = r.identified
     print(f"{args.data}: identified b0 = {v['b0']:.5g}, a1 = {v['a1']:.5g} 1/s, a0 = {v['a0']:.5g} 1/s^2, "
@@ -295,6 +352,7 @@ def _cmd_track(args) -> int:
     for path in outs:  # before the run, so a refused overwrite costs nothing
         check_writable(path, force=args.force)
     rec = read_any(args.data, input=args.input, output=args.output)
+    _record_warnings(rec, args)
     tr = track(rec, model=args.model, forgetting=args.forgetting, stiffness_nm_per_rad=args.stiffness,
                spring_n_per_m=args.spring, input_gain_nm_per_a=args.input_gain, no_stiffness=args.no_stiffness,
                input_delay_s=args.delay)
@@ -374,7 +432,7 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--input", default=None, help="input column (default from the sidecar, else 'u')")
     s.add_argument("--output", default=None, help="output column (default from the sidecar, else 'y')")
     s.add_argument("--json", type=Path, default=None, metavar="PATH", help="write K, L, Kdc, bandwidth_hz, identified")
-    s.add_argument("--force", action="store_true", help="overwrite an existing --json file")
+    s.add_argument("--force", action="store_true", help="overwrite an existing --json file; retune a clipped record")
     s.set_defaults(func=_cmd_retune)
 
     s = sub.add_parser("info", help="validate a record (CSV + optional JSON sidecar) and summarise it")

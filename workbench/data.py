@@ -9,6 +9,10 @@ metadata::
      "intersample": "zoh", "input": "u", "output": "y",
      "description": "...", "meta": {...}}
 
+Units in ``units`` are converted to SI when a record is made or read (see
+:data:`UNITS`): ``{"y": "mm"}`` gives ``y`` in metres and ``units["y"] == "m"``, the unit
+the file gave stays in :attr:`Record.units_file`; a unit not in the table is refused.
+
 Every problem with a record raises :class:`~workbench.errors.DataError` with a single
 line naming the file and the problem.  Rows are counted from 1 over data rows (the
 header is not a row).
@@ -25,7 +29,7 @@ import re
 import types
 import warnings
 from collections.abc import Mapping
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
@@ -34,7 +38,10 @@ import pandas as pd
 from .errors import DataError
 from .files import atomic_write_json, atomic_write_text, check_writable, to_jsonable
 
-__all__ = ["Record", "INTERSAMPLE", "make_record", "read_record", "write_record", "sidecar_path"]
+__all__ = [
+    "Record", "INTERSAMPLE", "UNITS", "si_unit", "make_record", "read_record", "write_record", "sidecar_path",
+    "clipping", "excitation_problem", "unit_mismatch", "mat_variables_line",
+]
 
 INTERSAMPLE = ("zoh", "foh", "bl")
 TIME = "time"
@@ -47,6 +54,54 @@ FS_RTOL = 1e-6
 # Uniform-step tolerance: relative to dt, plus round-off of t itself (t = k*dt sums).
 _DT_RTOL = 1e-6
 _DT_EPS_FACTOR = 64
+
+
+# --------------------------------------------------------------------------- units
+
+# Units converted to SI on reading: compact spelling -> (SI unit, factor to SI). A closed
+# table rather than pint: the records need only a scale factor per column, pint would be a
+# new dependency for some thirty spellings, and a table is at the same time the exact list
+# of what is accepted (the README quotes it) -- anything else is refused, never guessed.
+# Keys are compared after _compact(): spaces and the product signs "·", "⋅", "*", "." are
+# dropped, "µ"/"μ" become "u" and "^2"/"²" become "2" (so "N m", "N·m", "N*m", "Nm" agree).
+_TAU = 2.0 * math.pi
+_DEG = math.pi / 180.0
+UNITS: Mapping[str, tuple[str, float]] = types.MappingProxyType({
+    # length
+    "m": ("m", 1.0), "meter": ("m", 1.0), "meters": ("m", 1.0), "metre": ("m", 1.0), "metres": ("m", 1.0),
+    "cm": ("m", 1e-2), "mm": ("m", 1e-3), "um": ("m", 1e-6), "micron": ("m", 1e-6), "microns": ("m", 1e-6),
+    # angle
+    "rad": ("rad", 1.0), "radian": ("rad", 1.0), "radians": ("rad", 1.0), "mrad": ("rad", 1e-3),
+    "deg": ("rad", _DEG), "degree": ("rad", _DEG), "degrees": ("rad", _DEG), "°": ("rad", _DEG),
+    "rev": ("rad", _TAU), "turn": ("rad", _TAU),
+    # velocity and acceleration
+    "m/s": ("m/s", 1.0), "mm/s": ("m/s", 1e-3), "rad/s": ("rad/s", 1.0), "deg/s": ("rad/s", _DEG),
+    "°/s": ("rad/s", _DEG), "rpm": ("rad/s", _TAU / 60.0), "m/s2": ("m/s²", 1.0), "rad/s2": ("rad/s²", 1.0),
+    # current, voltage
+    "A": ("A", 1.0), "amp": ("A", 1.0), "amps": ("A", 1.0), "ampere": ("A", 1.0), "amperes": ("A", 1.0),
+    "mA": ("A", 1e-3), "uA": ("A", 1e-6),
+    "V": ("V", 1.0), "volt": ("V", 1.0), "volts": ("V", 1.0), "mV": ("V", 1e-3), "kV": ("V", 1e3),
+    # force, torque
+    "N": ("N", 1.0), "newton": ("N", 1.0), "newtons": ("N", 1.0), "mN": ("N", 1e-3), "kN": ("N", 1e3),
+    "Nm": ("N·m", 1.0), "mNm": ("N·m", 1e-3), "Nmm": ("N·m", 1e-3), "Ncm": ("N·m", 1e-2), "kNm": ("N·m", 1e3),
+    # time
+    "s": ("s", 1.0), "sec": ("s", 1.0), "second": ("s", 1.0), "seconds": ("s", 1.0),
+    "ms": ("s", 1e-3), "us": ("s", 1e-6), "min": ("s", 60.0),
+    # dimensionless
+    "1": ("1", 1.0), "-": ("1", 1.0),
+})
+
+
+def _compact(unit: str) -> str:
+    u = unit.strip().replace("µ", "u").replace("μ", "u").replace("²", "2").replace("^2", "2")
+    return re.sub(r"[\s·⋅*.]", "", u)
+
+
+def si_unit(unit: str) -> tuple[str, float] | None:
+    """``(SI unit, factor)`` with ``value_si = factor * value`` for a unit of :data:`UNITS`, else None."""
+    if not isinstance(unit, str):
+        return None
+    return UNITS.get(_compact(unit))
 
 
 def _freeze(a: np.ndarray) -> np.ndarray:
@@ -74,7 +129,8 @@ class Record:
     input, output : str
         Names of the input and output columns.
     units : Mapping[str, str]
-        Unit of each column that has one; ``units["time"]`` is always ``"s"``.
+        SI unit of each column that has one (values converted on reading, see
+        :data:`UNITS`); ``units["time"]`` is always ``"s"``.
     intersample : str
         Input behaviour between samples: ``"zoh"``, ``"foh"`` or ``"bl"`` (band-limited).
     band_hz : tuple of float or None
@@ -88,6 +144,8 @@ class Record:
         Free JSON-compatible metadata (top level read-only).
     source : str or None
         Path the record was read from.
+    units_file : Mapping[str, str]
+        The units as the file (or caller) gave them, before conversion to SI.
     """
 
     t: np.ndarray
@@ -102,6 +160,7 @@ class Record:
     description: str
     meta: Mapping
     source: str | None
+    units_file: Mapping[str, str] = field(default_factory=lambda: types.MappingProxyType({}))
 
     @property
     def n_samples(self) -> int:
@@ -202,6 +261,31 @@ def _check_name(name, where) -> str:
     return name
 
 
+def _si_units(units, names, *, where, meta_where) -> tuple[dict, dict, dict]:
+    """(SI unit per column, unit as given, factor per column); DataError on a unit not in UNITS."""
+    unit_map, unit_file, factors = {TIME: "s"}, {}, {}
+    if units is None:
+        return unit_map, unit_file, factors
+    if not isinstance(units, Mapping):
+        raise DataError(f"units must be a mapping of column -> unit, got {type(units).__name__}", path=meta_where)
+    for col, unit in units.items():
+        if col != TIME and col not in names:
+            raise DataError(f"units given for unknown column {col!r} (columns: {_names([TIME, *names])})",
+                            path=meta_where)
+        if not isinstance(unit, str):
+            raise DataError(f"unit of column {col!r} must be text, got {unit!r}", path=meta_where)
+        si = si_unit(unit)
+        if si is None:
+            raise DataError(f"column {col!r}: unit {unit!r} cannot be converted to SI (known: m, mm, um, rad, deg, "
+                            f"A, mA, V, N, N·m, s, ms and the others of workbench.data.UNITS)", path=meta_where)
+        if col == TIME and si[0] != "s":
+            raise DataError(f"column 'time': unit {unit!r} is not a time unit (s, ms, us, min)", path=meta_where)
+        unit_map[col], unit_file[col] = si[0], unit
+        if si[1] != 1.0:
+            factors[col] = si[1]
+    return unit_map, unit_file, factors
+
+
 def _make(
     t,
     signals,
@@ -219,9 +303,15 @@ def _make(
     min_samples,
     require_excitation,
     meta_where,
+    roles_where=None,
 ) -> Record:
-    """Validate and build a Record; data errors name ``source``, metadata errors ``meta_where``."""
+    """Validate and build a Record; data errors name ``source``, metadata errors ``meta_where``.
+
+    ``roles_where`` maps ``"input"``/``"output"`` to what is blamed for a bad choice of that
+    column (default ``meta_where``): the sidecar when it chose it, the data file when the caller did.
+    """
     where = source
+    roles_where = {"input": meta_where, "output": meta_where} if roles_where is None else roles_where
     if isinstance(min_samples, bool) or not isinstance(min_samples, (int, np.integer)) or min_samples < 2:
         raise ValueError(f"min_samples must be an integer >= 2, got {min_samples!r}")
 
@@ -234,10 +324,13 @@ def _make(
     n = t.size
     if n < min_samples:
         raise DataError(f"only {n} samples, at least {min_samples} needed", path=where)
-    _check_time(t, where)
-
     if not isinstance(signals, Mapping):
         raise DataError(f"signals must be a mapping of name -> array, got {type(signals).__name__}", path=where)
+    unit_map, unit_file, factors = _si_units(units, list(signals), where=where, meta_where=meta_where)
+    if factors.get(TIME, 1.0) != 1.0:
+        t = t * factors[TIME]
+    _check_time(t, where)
+
     arrays: dict[str, np.ndarray] = {}
     for name, values in signals.items():
         _check_name(name, where)
@@ -253,29 +346,22 @@ def _make(
                 f"column {name!r} has {int(bad.sum())} non-finite values (first at row {int(np.argmax(bad)) + 1})",
                 path=where,
             )
+        if factors.get(name, 1.0) != 1.0:
+            a = a * factors[name]  # after parsing, one product: the CSV reader stays as it is
         arrays[name] = _freeze(a)
 
     columns = _names([TIME, *arrays])
     for role, name in (("input", input), ("output", output)):
         if not isinstance(name, str):
-            raise DataError(f"{role} must be a column name, got {name!r}", path=meta_where)
+            raise DataError(f"{role} must be a column name, got {name!r}", path=roles_where[role])
+        if name == TIME:
+            raise DataError(f"'time' is the time axis, not a signal: choose the {role} among {_names(arrays)}",
+                            path=roles_where[role])
         if name not in arrays:
             raise DataError(f"column {name!r} is missing (columns: {columns})", path=where)
     if input == output:
-        raise DataError(f"input and output are the same column {input!r}", path=meta_where)
-
-    unit_map = {TIME: "s"}
-    if units is not None:
-        if not isinstance(units, Mapping):
-            raise DataError(f"units must be a mapping of column -> unit, got {type(units).__name__}", path=meta_where)
-        for col, unit in units.items():
-            if col != TIME and col not in arrays:
-                raise DataError(f"units given for unknown column {col!r} (columns: {columns})", path=meta_where)
-            if not isinstance(unit, str):
-                raise DataError(f"unit of column {col!r} must be text, got {unit!r}", path=meta_where)
-            if col == TIME and unit != "s":
-                raise DataError(f"time must be in seconds ('s'), got unit {unit!r}", path=meta_where)
-            unit_map[col] = unit
+        same = roles_where["input"] if roles_where["input"] == roles_where["output"] else where
+        raise DataError(f"input and output are the same column {input!r}", path=same)
 
     if intersample not in INTERSAMPLE:
         raise DataError(
@@ -337,6 +423,7 @@ def _make(
         input=input,
         output=output,
         units=types.MappingProxyType(unit_map),
+        units_file=types.MappingProxyType(unit_file),
         intersample=intersample,
         band_hz=band_hz,
         period_samples=period_samples,
@@ -556,11 +643,15 @@ def read_record(
     meta_where = side_path if side else path
 
     t = columns.pop(TIME)
+    # a bad input/output choice is the sidecar's fault only if the sidecar made it
+    roles_where = {role: side_path if given is None and side.get(role) is not None else path
+                   for role, given in (("input", input), ("output", output))}
     rec = _make(
         t,
         columns,
         input=input if input is not None else side.get("input") or "u",
         output=output if output is not None else side.get("output") or "y",
+        roles_where=roles_where,
         units=side.get("units"),
         intersample="zoh" if side.get("intersample") is None else side["intersample"],
         band_hz=side.get("band_hz"),
@@ -582,7 +673,35 @@ def read_record(
                 f"fs_hz = {fs_side:g} Hz disagrees with the time column of {path.name} ({rec.fs_hz:.9g} Hz)",
                 path=side_path,
             )
+    if rec.period_samples is not None:
+        mismatch = _period_mismatch(rec.u, rec.period_samples, rec.n_periods)
+        if mismatch is not None and mismatch > PERIOD_MISMATCH:
+            raise DataError(
+                f"period_samples = {rec.period_samples} contradicts the data: input {rec.input!r} does not repeat "
+                f"every {rec.period_samples} samples (successive periods differ by {100 * mismatch:.0f} % of its rms)",
+                path=side_path,
+            )
     return rec
+
+
+#: A sidecar period is refused when successive periods of the input differ by more than
+#: this fraction of the input's rms (0: exactly periodic; about 1: unrelated periods), so
+#: input noise up to about a third of the signal passes.
+PERIOD_MISMATCH = 0.35
+
+
+def _period_mismatch(u: np.ndarray, p: int, n_periods: int) -> float | None:
+    """rms(u[k + p] - u[k]) / (√2 rms(u - mean u)), over the periods after the first when there are 3 or more."""
+    if n_periods < 2:
+        return None  # one period: nothing repeats, nothing to contradict
+    u = np.asarray(u, dtype=float)
+    if n_periods >= 3:
+        u = u[p:]  # a measured input may still have its transient in the first period
+    scale = float(np.std(u))
+    if not scale > 0:
+        return None  # constant input: reported as no excitation, not as a period problem
+    d = u[p:] - u[:-p]
+    return float(np.sqrt(np.mean(d * d)) / (math.sqrt(2.0) * scale))
 
 
 # --------------------------------------------------------------------------- writing
@@ -794,6 +913,7 @@ def read_mat_record(
                 f"(variables: {_names(sorted(values))})",
                 path=path,
             )
+        used = [time_name, *_EMPS_SIGNALS, *_EMPS_SCALARS]
         signals = {name: _mat_vector(name, values[name], n, path) for name in _EMPS_SIGNALS}
         scalars = {name: _mat_scalar(name, values[name], path) for name in _EMPS_SCALARS}
         signals["force"] = scalars["gtau"] * signals["vir"]
@@ -801,32 +921,45 @@ def read_mat_record(
         if "pulses_N" in values:
             signals["pulses"] = _mat_vector("pulses_N", values["pulses_N"], n, path)
             units["pulses"] = "V"
+            used.append("pulses_N")
+        ignored = sorted(k for k in values if k not in used)
         meta = {
             **scalars,
             "source": str(path),
             "format": "EMPS",
             "scalar_units": dict(_EMPS_SCALARS),
             "time_jitter_s": jitter,
+            "mat_variables": used,
         }
+        if ignored:
+            meta["ignored_variables"] = ignored
         default_in, default_out = "force", "qm"
         description = "EMPS benchmark record (Janot, Gautier & Brunot 2019)"
     else:
         signals, meta, ignored = {}, {"source": str(path), "time_jitter_s": jitter}, []
+        used = [time_name]
         for name, value in rest.items():
             a = np.asarray(value)
             if a.dtype.kind not in "biuf":
                 ignored.append(name)
             elif a.size == 1:
                 meta[name] = float(a.ravel()[0])
+                used.append(name)
             elif a.ndim <= 2 and min(a.shape) == 1:
                 signals[name] = _mat_vector(name, a, n, path)
+                used.append(name)
             else:
                 ignored.append(name)
+        meta["mat_variables"] = used
         if ignored:
             meta["ignored_variables"] = sorted(ignored)
         units = None
         default_in, default_out = "u", "y"
         description = ""
+    for role, name in (("input", input), ("output", output)):
+        if name is not None and name == time_name:
+            raise DataError(f"{time_name!r} is the time axis, not a signal: choose the {role} among "
+                            f"{_names(signals)}", path=path)
     return make_record(
         t,
         signals,
@@ -856,3 +989,123 @@ def read_any(path: str | Path, **options) -> Record:
 
 
 __all__ += ["read_mat_record", "read_any", "MAT_DT_RTOL"]
+
+
+# --------------------------------------------------------------------------- checks of a record's content
+
+#: Clipping detector (:func:`clipping`): an extreme value counts as a clip when at least
+#: CLIP_MIN_FRACTION of the samples sit exactly on it, it holds for longer runs than the
+#: signal is ever flat elsewhere, and it holds CLIP_PILEUP times more samples than the band
+#: next to it (CLIP_BAND of the range, at least two quantisation steps wide): a natural
+#: peak, even of a sine or a coarsely quantised signal, thins out towards the extreme, a
+#: clip piles the samples up on it. Signals of at most CLIP_FEW_LEVELS distinct values
+#: (PRBS, pulses, steps) sit at their extremes by design and are not judged.
+CLIP_MIN_FRACTION = 0.002
+CLIP_PILEUP = 3.0
+CLIP_BAND = 0.01
+CLIP_FEW_LEVELS = 4
+
+
+def _runs(mask: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Starts and lengths of the runs of True in ``mask``."""
+    edges = np.diff(np.concatenate(([0], mask.view(np.int8), [0])))
+    starts = np.flatnonzero(edges == 1)
+    return starts, np.flatnonzero(edges == -1) - starts
+
+
+def _clipped_ends(x: np.ndarray) -> tuple[list[tuple[float, int]], int, int]:
+    """([(extreme value, samples on it)] for each clipped end, longest run on a clip, longest flat run elsewhere)."""
+    lo, hi = float(x.min()), float(x.max())
+    span = hi - lo
+    if not span > 0:
+        return [], 0, 0
+    levels = np.unique(x)
+    if levels.size <= CLIP_FEW_LEVELS:
+        return [], 0, 0
+    tol = 1e-9 * span  # a clip repeats one number; this only absorbs round-off of a unit conversion
+    starts, lengths = _runs(np.abs(np.diff(x)) <= tol)
+    v = x[starts]
+    inner = (v > lo + tol) & (v < hi - tol)
+    own = int(lengths[inner].max()) + 1 if inner.any() else 1  # samples in the longest flat run off the extremes
+    width = max(CLIP_BAND * span, 2.0 * float(np.median(np.diff(levels))))
+    ends, longest = [], 0
+    for ext in (lo, hi):
+        dist = np.abs(x - ext)
+        at = dist <= tol
+        count = int(at.sum())
+        if count < max(3, CLIP_MIN_FRACTION * x.size):
+            continue
+        run = int(_runs(at)[1].max())
+        near = int(np.count_nonzero(dist <= width)) - count
+        if run > own and count > CLIP_PILEUP * near:
+            ends.append((ext, count))
+            longest = max(longest, run)
+    return ends, longest, own
+
+
+def clipping(record: Record) -> tuple[str, ...]:
+    """Warnings, one per clipped or saturated signal among the record's input and output.
+
+    A signal is called clipped at an extreme when its samples pile up exactly on its
+    minimum or maximum in flat runs (see :data:`CLIP_MIN_FRACTION`, :data:`CLIP_PILEUP`);
+    a fit on it is biased (the flat stretches are not the plant's response).
+
+    Returns
+    -------
+    tuple of str
+        Empty when nothing looks clipped; else texts such as ``"output 'y' looks clipped:
+        30.0 % of its samples sit flat at its extremes (-0.000887, 0.000887 m; runs up to
+        40 samples, elsewhere flat for at most 2): ..."``.
+    """
+    out = []
+    for role, name in (("input", record.input), ("output", record.output)):
+        x = np.asarray(record.column(name), dtype=float)
+        ends, longest, own = _clipped_ends(x)
+        if not ends:
+            continue
+        unit = record.units.get(name, "")
+        where = "its extremes" if len(ends) == 2 else ("its minimum" if ends[0][0] <= x.min() else "its maximum")
+        share = 100.0 * sum(c for _, c in ends) / x.size
+        values = ", ".join(f"{v:.6g}" for v, _ in ends)
+        out.append(f"{role} {name!r} looks clipped: {share:.1f} % of its samples sit flat at {where} "
+                   f"({values}{' ' + unit if unit else ''}; runs up to {longest} samples, elsewhere flat for at "
+                   f"most {own}): the flat stretches are not the plant's response")
+    return tuple(out)
+
+
+def excitation_problem(record: Record) -> str | None:
+    """``"input 'u' is constant (0 everywhere): no excitation"`` for a constant input, else None."""
+    u = np.asarray(record.u)
+    if u.size and np.all(u == u[0]):
+        value = f"{u[0]:g}{' ' + record.units[record.input] if record.input in record.units else ''}"
+        return f"input {record.input!r} is constant ({value} everywhere): no excitation"
+    return None
+
+
+def unit_mismatch(record: Record, *, input_units=("A",), output_units=("m", "rad")) -> tuple[list[str], list[str]]:
+    """What a physical mapping assuming the input in ``input_units`` and the output in ``output_units`` lacks.
+
+    Returns
+    -------
+    missing, contradicting : list of str
+        Phrases such as ``"input 'u' has no unit"`` (the mapping then assumes SI) and
+        ``"input 'force' is in N"`` (the record contradicts the mapping).
+    """
+    missing, wrong = [], []
+    for role, name, allowed in (("input", record.input, input_units), ("output", record.output, output_units)):
+        unit = record.units.get(name)
+        if unit is None:
+            missing.append(f"{role} {name!r} has no unit")
+        elif unit not in allowed:
+            wrong.append(f"{role} {name!r} is in {unit}")
+    return missing, wrong
+
+
+def mat_variables_line(record: Record) -> str | None:
+    """For a record read from a .mat file: which variables it was read from and which were ignored; else None."""
+    used = record.meta.get("mat_variables")
+    if used is None:
+        return None
+    ignored = record.meta.get("ignored_variables") or []
+    return (f"read {', '.join(used)} from the .mat file (input {record.input!r}, output {record.output!r}); "
+            + (f"ignored: {', '.join(ignored)}" if ignored else "nothing ignored"))

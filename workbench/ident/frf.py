@@ -300,6 +300,11 @@ def frf_welch(
         Non-finite data, fewer than two segments, or no bin in the band.
     """
     u, y = finite_pair(u, y)
+    for role, a in (("input", u), ("output", y)):
+        # before scipy's coherence divides by a zero spectrum (and warns on stderr)
+        if a.size and np.all(a == a[0]):
+            raise FitError(f"the {role} is constant: no {'excitation' if role == 'input' else 'response'} "
+                           "to estimate an FRF from")
     fs = _positive("fs_hz", fs_hz)
     thr = _threshold(threshold)
     band = _band(band_hz, fs)
