@@ -146,18 +146,19 @@ def _cmd_dataset(args) -> int:
 
 
 def _cmd_info(args) -> int:
-    from .data import read_any
+    from .data import mat_variables_line, read_any
 
     rec = read_any(args.data, input=args.input, output=args.output)
     _record_warnings(rec, args)
     print(f"{args.data}: {rec.n_samples} samples at {rec.fs_hz:g} Hz ({rec.n_samples * rec.dt_s:g} s), "
           f"input '{rec.input}', output '{rec.output}', intersample {rec.intersample}")
-    cols = ", ".join(f"{k} [{rec.units.get(k, '?')}"
-                     + (f", file: {rec.units_file[k]}" if rec.units_file.get(k, rec.units.get(k)) != rec.units.get(k)
-                        else "") + "]" for k in rec.signals)
+    def unit(k):  # the SI unit the values are in, and the file's own when it was converted
+        si, given = rec.units.get(k, "?"), rec.units_file.get(k)
+        return si if given in (None, si) else f"{si}, file: {given}"
+
+    cols = ", ".join(f"{k} [{unit(k)}]" for k in rec.signals)
     print(f"  columns: {cols}")
-    if rec.meta.get("mat_variables") is not None:
-        from .data import mat_variables_line
+    if mat_variables_line(rec) is not None:
         print(f"  {mat_variables_line(rec)}")
     if rec.period_samples:
         print(f"  periodic: {rec.n_periods} periods of {rec.period_samples} samples")
