@@ -23,8 +23,10 @@ def _clipped(rec, name, lo, hi):
     return dataclasses.replace(rec, signals=sig)
 
 
-@pytest.mark.parametrize("path", sorted((REPO / "datasets").glob("*.csv")) + sorted((REPO / "datasets" / "emps").glob("*.mat")),
-                         ids=lambda p: p.name)
+SHIPPED = sorted((REPO / "datasets").glob("*.csv")) + sorted((REPO / "datasets" / "emps").glob("*.mat"))
+
+
+@pytest.mark.parametrize("path", SHIPPED, ids=lambda p: p.name)
 def test_silent_on_the_shipped_records(path):
     rec = read_any(path)
     # every pair of columns: the quantised LVDT and encoder, the multisine, the ±1 A PRBS (two levels by design),

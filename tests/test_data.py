@@ -311,7 +311,7 @@ def test_binary_file(tmp_path):
         ('{"period_samples": 50, "n_periods": 2}', "period_samples * n_periods = 50 * 2 != 200 samples"),
         ('{"period_samples": -5}', "period_samples must be a positive integer"),
         ('{"band_hz": [10, 600]}', "above Nyquist"),
-        ('{"band_hz": [10]}', "band_hz must be [lo, hi]"),
+        ('{"band_hz": [10]}', "band_hz must be a pair (lo, hi) in Hz"),
         ('{"units": {"z": "m"}}', "units given for unknown column 'z'"),
         ('{"units": {"time": "m"}}', "column 'time': unit 'm' is not a time unit"),
         ('{"units": {"y": "furlong"}}', "column 'y': unit 'furlong' cannot be converted to SI"),
@@ -451,7 +451,8 @@ def test_mat_variables_used_and_ignored(tmp_path):
                      label="rig 2", image=np.ones((4, 4)))
     rec = read_mat_record(path)
     assert rec.meta["mat_variables"] == ["t", "u", "y", "gain"] and rec.meta["ignored_variables"] == ["image", "label"]
-    assert mat_variables_line(rec) == "read t, u, y, gain from the .mat file (input 'u', output 'y'); ignored: image, label"
+    assert mat_variables_line(rec) == ("read t, u, y, gain from the .mat file (input 'u', output 'y'); "
+                                       "ignored: image, label")
 
 
 def test_emps_mat_extra_variables_are_named(tmp_path):

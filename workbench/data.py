@@ -35,12 +35,13 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
+from ._checks import band_pair
 from .errors import DataError
 from .files import atomic_write_json, atomic_write_text, check_writable, to_jsonable
 
 __all__ = [
     "Record", "INTERSAMPLE", "UNITS", "si_unit", "make_record", "read_record", "write_record", "sidecar_path",
-    "clipping", "excitation_problem", "unit_mismatch", "mat_variables_line",
+    "clipping", "excitation_problem", "unit_mismatch", "mat_variables_line", "PERIOD_MISMATCH",
 ]
 
 INTERSAMPLE = ("zoh", "foh", "bl")
@@ -261,7 +262,13 @@ def _check_name(name, where) -> str:
     return name
 
 
-def _si_units(units, names, *, where, meta_where) -> tuple[dict, dict, dict]:
+def _to_si(a: np.ndarray, factor: float) -> np.ndarray:
+    """``a * factor`` as a new array; by division when 1/factor is whole (mm -> m: /1000, one rounding not two)."""
+    inverse = 1.0 / factor
+    return a / round(inverse) if inverse > 1 and inverse == round(inverse) else a * factor
+
+
+def _si_units(units, names, *, meta_where) -> tuple[dict, dict, dict]:
     """(SI unit per column, unit as given, factor per column); DataError on a unit not in UNITS."""
     unit_map, unit_file, factors = {TIME: "s"}, {}, {}
     if units is None:
@@ -326,9 +333,9 @@ def _make(
         raise DataError(f"only {n} samples, at least {min_samples} needed", path=where)
     if not isinstance(signals, Mapping):
         raise DataError(f"signals must be a mapping of name -> array, got {type(signals).__name__}", path=where)
-    unit_map, unit_file, factors = _si_units(units, list(signals), where=where, meta_where=meta_where)
-    if factors.get(TIME, 1.0) != 1.0:
-        t = t * factors[TIME]
+    unit_map, unit_file, factors = _si_units(units, list(signals), meta_where=meta_where)
+    if TIME in factors:
+        t = _to_si(t, factors[TIME])
     _check_time(t, where)
 
     arrays: dict[str, np.ndarray] = {}
@@ -346,8 +353,8 @@ def _make(
                 f"column {name!r} has {int(bad.sum())} non-finite values (first at row {int(np.argmax(bad)) + 1})",
                 path=where,
             )
-        if factors.get(name, 1.0) != 1.0:
-            a = a * factors[name]  # after parsing, one product: the CSV reader stays as it is
+        if name in factors:
+            a = _to_si(a, factors[name])  # after parsing: the CSV reader is left as it is
         arrays[name] = _freeze(a)
 
     columns = _names([TIME, *arrays])
@@ -371,14 +378,9 @@ def _make(
     fs = (n - 1) / float(t[-1] - t[0])
     if band_hz is not None:
         try:
-            lo, hi = (float(b) for b in band_hz)
-        except (TypeError, ValueError):
-            raise DataError(f"band_hz must be [lo, hi] in Hz, got {band_hz!r}", path=meta_where) from None
-        if not (math.isfinite(lo) and math.isfinite(hi) and 0.0 <= lo <= hi):
-            raise DataError(f"band_hz must satisfy 0 <= lo <= hi, got {band_hz!r}", path=meta_where)
-        if hi > fs / 2 * (1 + FS_RTOL):
-            raise DataError(f"band_hz upper edge {hi:g} Hz is above Nyquist ({fs / 2:g} Hz)", path=meta_where)
-        band_hz = (lo, hi)
+            band_hz = band_pair(band_hz, fs_hz=fs)  # the one band check, also of --band
+        except ValueError as exc:
+            raise DataError(str(exc), path=meta_where) from None
 
     period_samples = _int_or_none("period_samples", period_samples, meta_where)
     n_periods = _int_or_none("n_periods", n_periods, meta_where)
@@ -462,7 +464,7 @@ def make_record(
     input, output : str, optional
         Names of the input and output columns (must be in ``signals``, distinct).
     units : Mapping[str, str], optional
-        Unit per column; time is always ``"s"``.
+        Unit per column, one of :data:`UNITS`; the values are converted to SI (time to s).
     intersample : {"zoh", "foh", "bl"}, optional
         Input intersample behaviour.
     band_hz : (float, float), optional
@@ -633,8 +635,9 @@ def read_record(
     Raises
     ------
     DataError
-        File missing or unreadable, malformed CSV, invalid sidecar or any check of
-        :func:`make_record` failing.
+        File missing or unreadable, malformed CSV, invalid sidecar, a unit not in
+        :data:`UNITS`, a ``period_samples`` the input does not repeat with (beyond
+        :data:`PERIOD_MISMATCH`), or any check of :func:`make_record` failing.
     """
     path = Path(path)
     names, columns = _read_csv(path)
@@ -872,7 +875,8 @@ def read_mat_record(
 
     Any other file needs a time variable ``t`` or ``time``; every numeric vector of the
     same length becomes a signal, every numeric scalar goes to ``meta``, anything else
-    is listed in ``meta["ignored_variables"]``.
+    is listed in ``meta["ignored_variables"]``. ``meta["mat_variables"]`` lists the
+    variables read (for EMPS files too, whose extra variables are listed as ignored).
 
     Parameters
     ----------
