@@ -117,3 +117,11 @@ def test_info_shows_file_unit(capsys, tmp_path):
     path = _copy_knee(tmp_path, scale_y=1e3, units={"y": "mm"})
     assert main(["info", str(path)]) == 0
     assert "y [m, file: mm]" in capsys.readouterr().out
+
+
+def test_mapping_with_contradicting_units_warns(capsys):
+    # the SOPDT mapping goes from current (A) to the LVDT (m); the encoder angle is in rad
+    main(["identify", str(KNEE), "--output", "theta", "--spring", "70.6e3"])
+    err = capsys.readouterr().err
+    assert (f"warning: {KNEE}: the physical mapping assumes the input in A and output in m, but output 'theta' "
+            "is in rad") in err.splitlines()

@@ -74,11 +74,6 @@ def _record_warnings(rec, args) -> None:
             band_pair(_band(args.band), fs_hz=rec.fs_hz, name="--band")
         except ValueError as exc:
             raise DataError(str(exc), path=path) from None
-    clipped = clipping(rec)
-    if clipped and cmd == "retune" and not args.force:
-        raise DataError(f"refusing to retune on a clipped record (--force to go on): {clipped[0]}", path=path)
-    for w in clipped:
-        _warn(f"{path}: {w}")
     mapping = cmd == "retune" or any(getattr(args, k, None) is not None for k in ("spring", "stiffness", "input_gain"))
     if mapping:
         # retune and the SOPDT mapping go from current to the LVDT; the physical model to a position
@@ -92,8 +87,13 @@ def _record_warnings(rec, args) -> None:
         if wrong:
             _warn(f"{path}: the physical mapping assumes the {need}, but {' and '.join(wrong)}")
         if missing:
-            _warn(f"{path}: the physical mapping assumes SI units, the {need}, but {' and '.join(missing)} "
-                  f"(give 'units' in the sidecar)")
+            hint = "a .mat file carries no units" if Path(path).suffix.lower() == ".mat" else "no 'units' in the sidecar"
+            _warn(f"{path}: the physical mapping assumes SI units, the {need}, but {' and '.join(missing)} ({hint})")
+    clipped = clipping(rec)
+    if clipped and cmd == "retune" and not args.force:
+        raise DataError(f"refusing to retune on a clipped record (--force to go on): {clipped[0]}", path=path)
+    for w in clipped:
+        _warn(f"{path}: {w}")
     if cmd == "identify":
         line = mat_variables_line(rec)
         if line is not None:
