@@ -124,7 +124,8 @@ def _summary_lines(ident) -> list[str]:
             f"  delay   = {v['delay_s'] * 1e3:.4f} ± {v['delay_s_ci95'] * 1e3:.2g} ms",
             f"  f_n     = {v['natural_frequency_hz']:.4g} Hz, damping ratio {v['damping_ratio']:.4g}",
             f"  fit     = {v['fit_percent']:.2f} % (simulation, after the transient); {v['n_lines']} lines, "
-            f"intersample {v['intersample']}; ± are 95 % intervals",
+            f"intersample {v['intersample']}; ± are 95 % intervals"
+            + ("" if v.get("intervals_trusted", True) else ", NOT TRUSTED (see the warnings)"),
         ]
         if "mass" in v:
             lines += [
@@ -141,7 +142,8 @@ def _summary_lines(ident) -> list[str]:
         return [f"ARX  na={v['na']} nb={v['nb']} nk={v['nk']} (chosen by {v['criterion']})",
                 "  a = [" + ", ".join(f"{x:.6g}" for x in v["a"]) + "]",
                 "  b = [" + ", ".join(f"{x:.6g}" for x in v["b"]) + "]",
-                f"  fit = {v['fit_percent']:.2f} % (simulation, {v['fit_on']})"]
+                f"  fit = {v['fit_percent']:.2f} % (simulation, {v['fit_on']}); residual tests on the same data: "
+                f"whiteness p = {v['whiteness_p']:.2g}, input independence p = {v['independence_p']:.2g}"]
     lines = ["inverse dynamics  force = M q'' + Fv q' + Fc sign(q')" + (" + K q" if "stiffness" in v else "")
              + " + offset",
              f"  mass     M  = {v['mass']:.6g}", f"  viscous  Fv = {v['damping']:.6g}",
@@ -170,8 +172,11 @@ def _cmd_identify(args) -> int:
                             input_gain_nm_per_a=args.input_gain, no_stiffness=args.no_stiffness)
     print(f"{args.data}: {rec.n_samples} samples at {rec.fs_hz:g} Hz, input '{rec.input}', output '{rec.output}'")
     print("\n".join(_summary_lines(ident)))
+    for w in ident.warnings:
+        _warn(w)
     if args.json is not None:
-        atomic_write_json(args.json, {"model": ident.kind, "data": str(args.data), **ident.values})
+        atomic_write_json(args.json, {"model": ident.kind, "data": str(args.data), **ident.values,
+                                      "warnings": list(ident.warnings)})
         print(f"wrote {args.json}")
     return 0
 
@@ -198,6 +203,8 @@ def _cmd_retune(args) -> int:
     print(f"  {'PID kp, ki, kd':20s}{f'{r.old_pid.kp:.4g}, {r.old_pid.ki:.4g}, {r.old_pid.kd:.4g}':>28s}"
           f"{f'{r.new_pid.kp:.4g}, {r.new_pid.ki:.4g}, {r.new_pid.kd:.4g}':>28s}")
     print("  (bandwidths predicted on the identified plant, with its delay)")
+    for w in r.warnings:
+        _warn(w)
     if args.json is not None:
         atomic_write_json(args.json, {
             "K": r.new.K[0].tolist(), "L": r.new.L[:, 0].tolist(), "Kdc": r.new.Kdc,
@@ -205,6 +212,7 @@ def _cmd_retune(args) -> int:
             "old": {"K": r.old.K[0].tolist(), "L": r.old.L[:, 0].tolist(), "Kdc": r.old.Kdc,
                     "bandwidth_hz": r.old_analysis.bandwidth_hz},
             "pid": {"kp": r.new_pid.kp, "ki": r.new_pid.ki, "kd": r.new_pid.kd, "ms": r.new_pid.ms},
+            "warnings": list(r.warnings),
         })
         print(f"wrote {args.json}")
     return 0

@@ -22,7 +22,8 @@ class Retune:
     """Old and new designs, both analysed on the *identified* plant (with its delay).
 
     ``identified``: the flat SOPDT/physical values (as ``workbench identify`` gives them);
-    ``model``: the identified reduced model the new design uses.
+    ``model``: the identified reduced model the new design uses; ``warnings``: the
+    identification's quality gate (a design on a model the workbench cannot stand behind).
     """
 
     identified: dict
@@ -33,6 +34,7 @@ class Retune:
     new_analysis: LoopAnalysis
     old_pid: PidGains
     new_pid: PidGains
+    warnings: tuple[str, ...] = ()
 
 
 def retune(record: Record, *, spring_n_per_m: float | None = None, stiffness_nm_per_rad: float | None = None,
@@ -53,4 +55,5 @@ def retune(record: Record, *, spring_n_per_m: float | None = None, stiffness_nm_
         old_analysis=analyse_loop(plant, old.controller_ss(), delay_s=model.delay_s),
         new_analysis=analyse_loop(plant, new.controller_ss(), delay_s=model.delay_s),
         old_pid=pid_simc(reduce(old_params).sopdt()), new_pid=pid_simc(model.sopdt()),
+        warnings=ident.warnings,
     )

@@ -15,11 +15,12 @@ import pandas as pd
 from ..data import Record
 from ..errors import FitError
 from ..params import KneeParams, retuned_build
-from .arx import arx, arx_select, fit_percent, split_periods
+from .arx import ArxModel, arx, arx_select, fit_percent, residual_tests, split_periods
 from .frf import record_transient_periods
-from .sopdt import SopdtFit, fit_sopdt
+from .sopdt import MIN_FIT_PERCENT, WHITENESS_ALPHA, SopdtFit, fit_sopdt
 
-__all__ = ["Identification", "identify_arx", "identify_sopdt", "identify_physical", "identify_record", "MODELS"]
+__all__ = ["Identification", "identify_arx", "identify_sopdt", "identify_physical", "identify_record", "arx_warnings",
+           "MODELS"]
 
 MODELS = ("sopdt", "arx", "physical")
 
@@ -32,11 +33,36 @@ ARX_FIT_TOLERANCE = 0.5  # percentage points of simulation fit
 
 @dataclass(frozen=True)
 class Identification:
-    """An identification result: ``kind``, the fitted object, and ``values`` (flat, JSON-ready)."""
+    """An identification result: ``kind``, the fitted object, and ``values`` (flat, JSON-ready).
+
+    ``warnings``: one line for each reason the result cannot be stood behind (poor fit,
+    non-physical or unstable model, parameter at a constraint or bound, residuals that
+    invalidate the intervals); ``values["intervals_trusted"]`` says whether any reported
+    uncertainty describes the estimate.
+    """
 
     kind: str
     fitted: Any
     values: dict
+    warnings: tuple[str, ...] = ()
+
+
+def arx_warnings(model: ArxModel, *, fit: float) -> tuple[str, ...]:
+    """Quality gate of an ARX model: a poor simulation fit, an unstable A(q).
+
+    The residual tests are not a warning here: the order is chosen for simulation, so its
+    one-step residuals are coloured wherever the noise is not 1/A-shaped (output noise,
+    friction), and no ARX interval is reported; ``intervals_trusted`` records them.
+    """
+    warns = []
+    if not fit >= MIN_FIT_PERCENT:
+        warns.append(f"poor fit: the ARX model reproduces {fit:.1f} % of the record (below {MIN_FIT_PERCENT:g} %)")
+    if model.na:
+        rho = float(np.max(np.abs(np.roots(model.a))))
+        if rho >= 1.0:
+            warns.append(f"unstable ARX model: a pole at |z| = {rho:.4g} >= 1 (the simulation diverges; "
+                         "the fit is on data, not on what the model predicts)")
+    return tuple(warns)
 
 
 def _knowns(stiffness_nm_per_rad, spring_n_per_m, input_gain_nm_per_a) -> int:
@@ -70,7 +96,7 @@ def identify_sopdt(record: Record, *, band_hz=None, stiffness_nm_per_rad=None, s
                            ("stiffness", "stiffness_nm_per_rad"), ("gain", "gain_nm_per_a")):
             if field in ci:
                 values[f"{key}_ci95"] = float(ci[field])
-    return Identification(kind="sopdt", fitted=(fit, phys), values=values)
+    return Identification(kind="sopdt", fitted=(fit, phys), values=values, warnings=fit.warnings)
 
 
 def identify_arx(record: Record) -> Identification:
@@ -101,16 +127,21 @@ def identify_arx(record: Record) -> Identification:
         sel = arx_select(u[start:], y[start:], dt_s=dt, criterion="aic", **ARX_GRID)
         s, criterion = None, "AIC"
         m = sel.best
-    if s is not None:
-        y_sim = m.simulate(s.u_val, fit_initial_to=s.y_val)
-        fit = fit_percent(s.y_val, y_sim)
-    else:
-        y_sim = m.simulate(u[start:], fit_initial_to=y[start:])
-        fit = fit_percent(y[start:], y_sim)
+    u_chk, y_chk = (s.u_val, s.y_val) if s is not None else (u[start:], y[start:])
+    with np.errstate(all="ignore"):  # an unstable model overflows: the gate says so
+        y_sim = m.simulate(u_chk, fit_initial_to=y_chk)
+    fit = fit_percent(y_chk, y_sim) if np.all(np.isfinite(y_sim)) else float("-inf")
+    warns = arx_warnings(m, fit=fit)
+    try:
+        rt = residual_tests(m, u_chk, y_chk)
+        white_p, indep_p = rt.whiteness_p, rt.independence_p
+    except FitError:  # too few residuals for the correlations
+        white_p = indep_p = float("nan")
     values = dict(na=m.na, nb=m.nb, nk=m.nk, a=np.asarray(m.a).tolist(), b=np.asarray(m.b).tolist(),
                   fit_percent=fit, fit_on="held-out periods" if s is not None else "the estimation data",
-                  criterion=criterion, dt_s=dt)
-    return Identification(kind="arx", fitted=m, values=values)
+                  criterion=criterion, dt_s=dt, whiteness_p=white_p, independence_p=indep_p,
+                  intervals_trusted=bool(not warns and white_p >= WHITENESS_ALPHA and indep_p >= WHITENESS_ALPHA))
+    return Identification(kind="arx", fitted=m, values=values, warnings=warns)
 
 
 def identify_physical(record: Record, *, stiffness: bool = True, input_gain_nm_per_a: float | None = None,
@@ -124,7 +155,7 @@ def identify_physical(record: Record, *, stiffness: bool = True, input_gain_nm_p
     samples, up to ``max_delay_s``, that fits best (unconstrained LS over the shifts, then
     the constrained fit at the best one); ``delay_s`` reports it.
     """
-    from .physical import inverse_dynamics
+    from .physical import inverse_dynamics, inverse_dynamics_warnings
 
     q = np.asarray(record.y, dtype=float)
     force = np.asarray(record.u, dtype=float) * (1.0 if input_gain_nm_per_a is None else input_gain_nm_per_a)
@@ -141,12 +172,16 @@ def identify_physical(record: Record, *, stiffness: bool = True, input_gain_nm_p
     shifts = range(0, int(round(max_delay_s * fs)) + 1)
     best = max(shifts, key=lambda m: fit(m, False).fit_percent)
     res = fit(best, True)
+    warns = list(inverse_dynamics_warnings(res))
+    if best == shifts[-1] and best > 0:
+        warns.append(f"the input delay {best / fs * 1e3:g} ms is at its search bound {max_delay_s * 1e3:g} ms: "
+                     "no interior optimum")
     values = dict(mass=res.mass, damping=res.damping, coulomb=res.coulomb, offset=res.offset,
                   fit_percent=res.fit_percent, delay_s=best / fs, cutoff_hz=cut, decimate=dec,
-                  active_constraints=list(res.active_constraints))
+                  active_constraints=list(res.active_constraints), intervals_trusted=not warns)
     if stiffness:
         values["stiffness"] = res.stiffness
-    return Identification(kind="physical", fitted=res, values=values)
+    return Identification(kind="physical", fitted=res, values=values, warnings=tuple(warns))
 
 
 def identify_record(record: Record, *, model: str = "sopdt", band_hz=None, stiffness_nm_per_rad=None,

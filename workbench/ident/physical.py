@@ -40,6 +40,7 @@ __all__ = [
     "InverseDynamicsCheck",
     "inverse_dynamics",
     "validate_inverse_dynamics",
+    "inverse_dynamics_warnings",
     "FreeDecayFit",
     "free_decay_fit",
     "fit_percent",
@@ -584,6 +585,30 @@ def inverse_dynamics(
         position=_readonly(d["q"]), velocity=_readonly(d["v"]), acceleration=_readonly(d["a"]),
         sign_column=_readonly(d["s"]),
     )
+
+
+def inverse_dynamics_warnings(res: InverseDynamics) -> tuple[str, ...]:
+    """Quality gate of an inverse-dynamics fit: one line per reason it cannot be stood behind.
+
+    A poor fit (below :data:`workbench.ident.sopdt.MIN_FIT_PERCENT`: the model does not
+    explain the force); a parameter held at its positivity constraint (the data want it
+    negative, so it is not identified and the others absorb the difference); a negative
+    mass, damping, Coulomb or stiffness (possible without the constraint).
+    """
+    from .sopdt import MIN_FIT_PERCENT
+
+    warns = []
+    if not res.fit_percent >= MIN_FIT_PERCENT:
+        warns.append(f"poor fit: the inverse-dynamics model explains {res.fit_percent:.1f} % of the force "
+                     f"(below {MIN_FIT_PERCENT:g} %); check the input/output columns, the units and the delay")
+    for name in res.active_constraints:
+        warns.append(f"{name} is held at its positivity constraint 0 (unconstrained estimate "
+                     f"{res.unconstrained[name]:.4g}): the data do not identify it, and the other parameters absorb it")
+    for name in _ID_NONNEG:
+        value = getattr(res, name)
+        if value is not None and name not in res.active_constraints and not value >= 0:
+            warns.append(f"non-physical inverse dynamics: {name} = {value:.4g} < 0")
+    return tuple(warns)
 
 
 def validate_inverse_dynamics(model: InverseDynamics, t, q, force, *,

@@ -32,6 +32,29 @@ optimistic). Two are reported:
 ``shift_sigma`` says how far (in ``ci95``/1.96 units) the time-domain refinement moved
 each parameter.
 
+Quality gate (``warnings``, ``intervals_trusted``): the fit carries a one-line warning
+for each reason the result or its intervals cannot be stood behind:
+
+* a poor simulation fit (below :data:`MIN_FIT_PERCENT`);
+* a non-physical model: b0, a1 or a0 <= 0, a damping ratio <= :data:`MIN_DAMPING_RATIO`,
+  a pole above Nyquist, a resonance more than an octave outside the fitted lines, the
+  delay at its search bound;
+* systematic model error: the weighted FRF residuals of a periodic record are not white
+  across the lines (Ljung-Box, :func:`workbench.ident.arx.residual_tests`). ``ci95``'s s² scaling treats
+  model error as noise, which holds only when it is unstructured across frequency;
+* coloured noise after the time-domain refinement: its output-error estimate weights all
+  frequencies alike, so with coloured noise it scatters more than the weighted
+  frequency-domain covariance says. On a periodic record the noise part of the residual
+  (minus its mean over the periods, which is model error, not noise) is tested for
+  whiteness; if it is not white the intervals are widened to the period batch-means
+  sandwich covariance (A·Ω·A, A = (JᵀJ)⁻¹, Ω the spread of the per-period scores JᵀE,
+  with a t quantile on P − 1 degrees of freedom; the same periodic noise idea as the
+  FRF's) and ``robust_ci95`` holds them. On a non-periodic record the intervals are
+  marked untrusted.
+
+``intervals_trusted`` is False when the intervals are known not to describe the
+estimate's uncertainty (all reasons above except a widened interval).
+
 Hand-written because no installed library fits continuous models with a fractional
 delay to ZOH data (python-control has no estimator; sysidentpy is discrete NARX).
 """
@@ -43,18 +66,29 @@ from dataclasses import dataclass, field
 import numpy as np
 import scipy.optimize
 import scipy.signal
+import scipy.stats
 
 from ..data import Record
 from ..errors import FitError
 from ..params import Sopdt
 from ..sim import zoh_delay
-from .arx import fit_percent
+from .arx import ArxModel, fit_percent, residual_tests
 from .frf import Frf, frf_from_record, record_transient_periods
 
 __all__ = ["SopdtFit", "sopdt_discrete", "sopdt_frequency_response", "simulate_sopdt", "fit_sopdt", "fit_sopdt_frf"]
 
 NAMES = ("b0", "a1", "a0", "delay_s")
 Z95 = 1.959963984540054  # two-sided 95 % normal quantile
+#: Below this simulation fit (NRMSE, %) the model does not describe the record: fit 50 %
+#: leaves a quarter of the output variance unexplained (R² = 0.75), as much as noise at
+#: 58 % of the signal's RMS would; the knee's records give 96-97 %.
+MIN_FIT_PERCENT = 50.0
+#: A damping ratio at or below this is a pure oscillator no joint with friction has.
+MIN_DAMPING_RATIO = 1e-3
+#: Significance level of the whiteness tests (that of :func:`.arx.residual_tests`, the 99 % of MATLAB's resid).
+WHITENESS_ALPHA = 0.01
+#: A robust interval wider than the frequency-domain one by more than this factor is reported.
+WIDEN_FACTOR = 1.1
 
 
 def sopdt_discrete(model: Sopdt, *, dt_s: float) -> tuple[np.ndarray, np.ndarray]:
@@ -112,6 +146,10 @@ class SopdtFit:
     cost over the noise level (≈ 1 for a right model); ``frf_model`` is that stage's estimate, ``model`` the final one (after the
     time-domain refinement if it ran). ``fit_percent`` is the simulation fit (NRMSE, as
     MATLAB's ``compare``) of ``model`` on the record after the transient.
+    ``warnings``, ``intervals_trusted``, ``robust_ci95`` (empty unless the intervals were
+    widened), ``whiteness_p`` (Ljung-Box p of the time-domain noise, NaN without the
+    refinement) and ``frf_whiteness_p`` (of the weighted FRF residuals across the lines)
+    are the quality gate's (module docstring).
     """
 
     model: Sopdt
@@ -126,6 +164,11 @@ class SopdtFit:
     noise_ci95: dict = field(default_factory=dict)
     model_error_ratio: float = float("nan")
     shift_sigma: dict = field(default_factory=dict)
+    robust_ci95: dict = field(default_factory=dict)
+    whiteness_p: float = float("nan")
+    frf_whiteness_p: float = float("nan")
+    warnings: tuple[str, ...] = ()
+    intervals_trusted: bool = True
 
     @property
     def natural_frequency_hz(self) -> float:
@@ -142,7 +185,10 @@ class SopdtFit:
         out.update({f"{k}_noise_ci95": float(self.noise_ci95[k]) for k in NAMES if k in self.noise_ci95})
         out.update(fit_percent=self.fit_percent, natural_frequency_hz=self.natural_frequency_hz,
                    model_error_ratio=self.model_error_ratio,
-                   damping_ratio=self.damping_ratio, n_lines=self.n_lines, intersample=self.intersample)
+                   damping_ratio=self.damping_ratio, n_lines=self.n_lines, intersample=self.intersample,
+                   whiteness_p=self.whiteness_p, frf_whiteness_p=self.frf_whiteness_p,
+                   intervals_trusted=self.intervals_trusted)
+        out.update({f"{k}_robust_ci95": float(self.robust_ci95[k]) for k in NAMES if k in self.robust_ci95})
         return out
 
 
@@ -159,6 +205,93 @@ def _levy(f_hz, h, weight, delay_s):
     return Sopdt(b0=float(b0), a1=float(a1), a0=float(a0), delay_s=float(delay_s))
 
 
+def _line_sigma(frf: Frf) -> np.ndarray:
+    """Standard deviation of each FRF line, the weights of the frequency-domain fit."""
+    h = np.asarray(frf.h)
+    sigma = np.asarray(frf.h_std, dtype=float) if frf.h_std is not None else np.abs(h) * 0.01
+    if not np.all(np.isfinite(sigma)) or np.any(sigma <= 0):
+        # noise-free data has no measured spread; weight relative to |H| instead
+        sigma = np.maximum(np.nan_to_num(sigma, nan=0.0), 1e-12 * np.max(np.abs(h)))
+        sigma = np.where(sigma > 0, sigma, np.abs(h) * 1e-6)
+    return sigma
+
+
+def residual_whiteness_p(e, *, max_lag: int = 25) -> float:
+    """Ljung-Box p-value of a residual sequence ``e`` (NaN if too short to test).
+
+    :func:`.arx.residual_tests` on a zero model, whose prediction error is ``e`` itself
+    (the input-independence half of that test is not used: any non-constant input does).
+    """
+    e = np.asarray(e, dtype=float)
+    m = min(max_lag, e.size // 4)
+    if m < 2 or np.ptp(e) == 0:
+        return float("nan")
+    zero = ArxModel(na=0, nb=1, nk=0, a=np.ones(1), b=np.zeros(1), dt_s=1.0, noise_var=float("nan"),
+                    cov=np.zeros((1, 1)), n_samples=e.size)
+    return residual_tests(zero, np.resize([1.0, -1.0], e.size), e, max_lag=m).whiteness_p
+
+
+def _batch_means_cov(jac: np.ndarray, r: np.ndarray, period: int) -> tuple[np.ndarray, int] | None:
+    """Sandwich covariance A·Ω·A of a least-squares estimate, Ω from the per-period scores.
+
+    ``jac`` (n × p) and ``r`` (n) of the time-domain residual; the score over period i is
+    Gᵢ = Σ Jₖ rₖ. Noise correlated over less than a period leaves the Gᵢ independent, so
+    Ω = P/(P − 1)·Σ (Gᵢ − Ḡ)(Gᵢ − Ḡ)ᵀ estimates the score's covariance whatever the noise
+    colour; a periodic (deterministic) model error adds the same to every Gᵢ and drops out.
+    Returns (covariance, degrees of freedom P − 1), None with fewer than 3 periods.
+    """
+    n_p = r.size // period
+    if n_p < 3:
+        return None
+    g = (jac[: n_p * period] * r[: n_p * period, None]).reshape(n_p, period, -1).sum(axis=1)
+    g = g - g.mean(axis=0)
+    omega = n_p / (n_p - 1) * (g.T @ g)
+    try:
+        a = np.linalg.inv(jac.T @ jac)
+    except np.linalg.LinAlgError:
+        return None
+    return a @ omega @ a, n_p - 1
+
+
+def _gate(model: Sopdt, *, fit: float, lines_hz: tuple[float, float], fs_hz: float, max_delay_s: float,
+          frf_white_p: float) -> tuple[list[str], bool]:
+    """Warnings on the fit and the model's physics, and whether the intervals stand (module docstring)."""
+    warns = []
+    if not fit >= MIN_FIT_PERCENT:
+        warns.append(f"poor fit: the SOPDT model reproduces {fit:.1f} % of the record (below {MIN_FIT_PERCENT:g} %): "
+                     "not a description of this record; check the input/output columns and the model")
+    for name, value, why in (("b0", model.b0, "the output moves against the input: swapped or sign-inverted "
+                              "columns?"), ("a1", model.a1, "no damping"), ("a0", model.a0, "no stiffness")):
+        if not value > 0:
+            warns.append(f"non-physical SOPDT: {name} = {value:.4g} <= 0 ({why})")
+    nyquist = fs_hz / 2
+    zeta = model.damping_ratio if model.a0 > 0 else float("nan")
+    if model.a0 > 0 and zeta <= MIN_DAMPING_RATIO:
+        warns.append(f"non-physical SOPDT: damping ratio {zeta:.3g} <= {MIN_DAMPING_RATIO:g} (an undamped oscillator)")
+    if model.a0 > 0 and model.a1 > 0:
+        if zeta < 1:
+            f_n = model.natural_frequency_hz
+            if f_n > nyquist:
+                warns.append(f"non-physical SOPDT: f_n = {f_n:.4g} Hz is above the Nyquist frequency {nyquist:g} Hz")
+            elif not lines_hz[0] / 2 <= f_n <= 2 * lines_hz[1]:
+                warns.append(f"f_n = {f_n:.4g} Hz is more than an octave outside the fitted lines "
+                             f"({lines_hz[0]:.3g}-{lines_hz[1]:.3g} Hz): the resonance was not measured, only extrapolated")
+        else:
+            fast = (model.a1 + np.sqrt(model.a1**2 - 4 * model.a0)) / 2 / (2 * np.pi)
+            if fast > nyquist:
+                warns.append(f"non-physical SOPDT: a pole at {fast:.4g} Hz (damping ratio {zeta:.4g}) is above the "
+                             f"Nyquist frequency {nyquist:g} Hz")
+    if model.delay_s >= 0.999 * max_delay_s:
+        warns.append(f"the delay {model.delay_s * 1e3:.4g} ms is at its search bound {max_delay_s * 1e3:g} ms: "
+                     "no interior optimum")
+    trusted = not warns
+    if frf_white_p < WHITENESS_ALPHA:
+        warns.append(f"systematic model error: the weighted FRF residuals are not white across the lines "
+                     f"(Ljung-Box p = {frf_white_p:.2g}); the 95 % intervals do not cover it")
+        trusted = False
+    return warns, trusted
+
+
 def _check_physical(model: Sopdt, where) -> None:
     if not (model.a0 > 0 and model.a1 > 0):
         raise FitError(
@@ -173,12 +306,7 @@ def fit_sopdt_frf(frf: Frf, *, intersample: str = "zoh", dt_s: float | None = No
     if f.size < 3:
         raise FitError(f"only {f.size} frequency lines; the SOPDT fit needs at least 3 (4 parameters, complex data)",
                        path=source)
-    sigma = np.asarray(frf.h_std, dtype=float) if frf.h_std is not None else np.abs(h) * 0.01
-    if not np.all(np.isfinite(sigma)) or np.any(sigma <= 0):
-        # noise-free data has no measured spread; weight relative to |H| instead
-        sigma = np.maximum(np.nan_to_num(sigma, nan=0.0), 1e-12 * np.max(np.abs(h)))
-        sigma = np.where(sigma > 0, sigma, np.abs(h) * 1e-6)
-    weight = 1.0 / sigma
+    weight = 1.0 / _line_sigma(frf)
     if intersample == "zoh" and dt_s is None:
         dt_s = 1.0 / frf.fs_hz
 
@@ -299,6 +427,52 @@ def fit_sopdt(record: Record, *, band_hz=None, transient_periods: int | None = N
         model, refined = cand, True
         shift = {k: float((getattr(cand, k) - getattr(model_f, k)) / s) for k, s in zip(NAMES, std)}
     fit = fit_percent(y[start:], predict(model))
+
+    # quality gate (module docstring)
+    f_lines = np.asarray(frf.f_hz, dtype=float)
+    r_lines = (sopdt_frequency_response(model_f, f_lines, intersample=record.intersample, dt_s=dt)
+               - np.asarray(frf.h)) / _line_sigma(frf)
+    # real and imaginary parts tested apart, Bonferroni-combined; only the lines of a periodic
+    # FRF are independent (Welch bins share their window's main lobe with their neighbours)
+    frf_white_p = float("nan")
+    if frf.method == "periodic":
+        frf_white_p = min(1.0, 2 * min(residual_whiteness_p(r_lines.real, max_lag=10),
+                                       residual_whiteness_p(r_lines.imag, max_lag=10)))
+    warns, trusted = _gate(model, fit=fit, lines_hz=(float(f_lines.min()), float(f_lines.max())), fs_hz=record.fs_hz,
+                           max_delay_s=max_delay_s, frf_white_p=frf_white_p)
+    white_p, robust = float("nan"), {}
+    if refined:
+        r = sol.fun  # predicted - measured, after the transient
+        if record.period_samples:
+            n_p = r.size // record.period_samples
+            per = r[: n_p * record.period_samples].reshape(n_p, record.period_samples)
+            white_p = residual_whiteness_p((per - per.mean(axis=0)).ravel())  # the noise, without the periodic model error
+            bm = _batch_means_cov(sol.jac / scale[None, :], r, record.period_samples) if white_p < WHITENESS_ALPHA else None
+            if bm is not None:
+                t95 = float(scipy.stats.t.ppf(0.975, bm[1]))
+                rob = {k: float(t95 * s) for k, s in zip(NAMES, np.sqrt(np.maximum(np.diag(bm[0]), 0.0)))}
+                factor = {k: rob[k] / ci95[k] for k in NAMES if ci95[k] > 0}
+                if max(factor.values(), default=0.0) > WIDEN_FACTOR:
+                    robust = rob
+                    # widen each std to the robust one, keeping the frequency-domain correlations
+                    d = np.array([max(1.0, factor.get(k, 1.0)) for k in NAMES])
+                    cov = cov * np.outer(d, d)
+                    ci95 = {k: float(ci95[k] * dk) for k, dk in zip(NAMES, d)}
+                    warns.append(f"the output noise is coloured (Ljung-Box p = {white_p:.2g} on the residual minus its "
+                                 f"period mean): the intervals are widened to the period batch-means sandwich "
+                                 f"covariance, by up to {max(factor.values()):.2g}x")
+            elif white_p < WHITENESS_ALPHA:
+                warns.append(f"the output noise is coloured (Ljung-Box p = {white_p:.2g}) and no robust covariance "
+                             "can be formed (it needs 3 periods after the transient): the 95 % intervals are not trusted")
+                trusted = False
+        else:
+            white_p = residual_whiteness_p(r)
+            if white_p < WHITENESS_ALPHA:
+                warns.append(f"the time-domain residuals are far from white (Ljung-Box p = {white_p:.2g}) on a "
+                             "non-periodic record: the 95 % intervals are not trusted")
+                trusted = False
     return SopdtFit(model=model, ci95=ci95, cov=cov, frf_model=model_f, fit_percent=fit, frf_cost=cost,
-                    n_lines=int(np.asarray(frf.f_hz).size), intersample=record.intersample, refined=refined,
-                    noise_ci95=noise_ci95, model_error_ratio=ratio, shift_sigma=shift)
+                    n_lines=int(f_lines.size), intersample=record.intersample, refined=refined,
+                    noise_ci95=noise_ci95, model_error_ratio=ratio, shift_sigma=shift, robust_ci95=robust,
+                    whiteness_p=white_p, frf_whiteness_p=frf_white_p, warnings=tuple(warns),
+                    intervals_trusted=trusted)
