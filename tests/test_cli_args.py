@@ -38,3 +38,16 @@ def test_the_knees_own_values_are_accepted(capsys):
         assert _spring(f"{k:g}") == k
         assert _stiffness(repr(reflected_stiffness(k))) == pytest.approx(reflected_stiffness(k))
     assert _input_gain("0.3957") == 0.3957 and _input_gain("35") == 35.0  # the knee's and the EMPS's gains
+
+
+def test_a_library_error_without_a_file_name_gets_the_records(capsys, monkeypatch):
+    from workbench.errors import FitError
+    from workbench.ident import identify as ident_module
+
+    def fail(*a, **k):
+        raise FitError("non-physical model: b0 = -1 <= 0")
+
+    monkeypatch.setattr(ident_module, "identify_record", fail)
+    assert main(["identify", str(DATA)]) == 2
+    err = capsys.readouterr().err
+    assert err == f"workbench: error: {DATA}: non-physical model: b0 = -1 <= 0\n"

@@ -595,7 +595,10 @@ def main(argv: list[str] | None = None) -> int:
     try:
         code = args.func(args)
     except WorkbenchError as exc:
-        print(f"workbench: error: {exc}", file=sys.stderr)
+        # an estimator deep in the library knows no file name; the command does, and says it
+        data = getattr(args, "data", None)
+        where = f"{data}: " if exc.path is None and data is not None else ""
+        print(f"workbench: error: {where}{exc}", file=sys.stderr)
         return 2
     except KeyboardInterrupt:
         print("workbench: interrupted", file=sys.stderr)
