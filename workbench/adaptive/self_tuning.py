@@ -10,7 +10,7 @@ the model its design was made for and re-solves the LQG (same weights) only if
 * the estimator says the data excite the parameters, and
 * b0 or a0 moved by more than ``hysteresis`` (relative) from the design's, for
   ``confirm_checks`` consecutive checks (so noise does not retune it),
-* and the estimate is physical (stable, positive gain).
+* and the estimate is physical (stable, positive gain, a delay >= 0).
 
 The physical model for the design follows from the SOPDT with the *input gain known*
 (the drive's torque constant does not change when the spring or the load does) and the
@@ -97,7 +97,9 @@ class SelfTuningLqg:
 
     def _maybe_retune(self, i: int) -> None:
         est, excited = self.read(self.ests[i])
-        if est is None or not excited or not (est.a0 > 0 and est.a1 > 0 and est.b0 > 0):
+        # a negative delay is as unphysical as a negative gain (the SOPDT's fractional delay
+        # can come out below zero when the true one is short): not a model to design on
+        if est is None or not excited or not (est.a0 > 0 and est.a1 > 0 and est.b0 > 0 and est.delay_s >= 0):
             self.pending[i] = 0
             return
         cur = self.models[i].sopdt()

@@ -141,9 +141,12 @@ class LqgController:
                  reference_rate_limit_m_per_s: float = np.inf, plant_outputs: tuple[str, ...] = ("lvdt", "encoder")):
         if delay_compensation not in ("none", "aligned", "predict"):
             raise ValueError(f"delay_compensation must be 'none', 'aligned' or 'predict', got {delay_compensation!r}")
+        if not (np.isfinite(delay_s) and delay_s >= 0):
+            # a negative delay would be a non-causal plant (and a negative power of Φ below)
+            raise ValueError(f"delay_s must be a finite number >= 0, got {delay_s!r}")
         self.design = design
         self.dt_s = float(dt_s)
-        self.m = int(round(delay_s / dt_s))
+        self.m = int(round(delay_s / dt_s))  # below half a sample: m = 0, the design without delay
         self.mode = delay_compensation
         self.gain = float(torque_per_amp_nm)
         self.limit = float(torque_limit_nm)

@@ -7,9 +7,12 @@ all parameters of one search run side by side in one batched simulation per step
 
 Criteria (per scenario, on the last ``window_s`` of the run, the reference a sine):
 
-* **stable**: finite, |LVDT| below 10× the reference amplitude, the torque at its limit
-  in less than half the window, and the envelope not growing (max |y| in the window's
-  second half at most 1.2× that of its first half);
+* **stable** (:func:`loop_stable`, judged on the second half of the *run*, not on the
+  window): finite, |LVDT| below 10× the reference amplitude, the torque at its limit
+  less than half the time, and no sustained growth of the outputs' deviation from the
+  reference's periodic steady state (its RMS over four successive windows rising in
+  each and by more than 1.5× in all); a transient that settles or a change of level
+  (an adaptive controller retuning) is not instability;
 * **tracks**: the motion is there, RMS(y)/RMS(r) between 0.5 and 2, and the RMS
   tracking error is at most ``tolerance`` × the controller's own nominal RMS error
   (default 1.5: each controller is judged against what it does on the nominal plant,
@@ -28,7 +31,7 @@ import numpy as np
 from ..params import KneeParams
 from ..sim import Controller, SimResult, knee_plant, simulate
 
-__all__ = ["TrackingMetrics", "tracking_metrics", "VARIATIONS", "vary", "Border", "find_borders", "sine_reference"]
+__all__ = ["TrackingMetrics", "tracking_metrics", "loop_stable", "reference_period", "VARIATIONS", "vary", "Border", "find_borders", "sine_reference"]
 
 
 def sine_reference(*, duration_s: float, dt_s: float = 1e-3, amplitude_m: float = 1e-3,
@@ -51,26 +54,106 @@ class TrackingMetrics:
     stable: np.ndarray
 
 
+def reference_period(r: np.ndarray, *, rtol: float = 1e-9) -> int:
+    """Samples after which the reference ``r`` (T,) repeats over its second half.
+
+    1 for a constant reference, 0 if it is not periodic (to ``rtol`` of its amplitude)
+    within a quarter of its length.
+    """
+    r = np.asarray(r, dtype=float)
+    n = r.shape[0]
+    tail = r[n // 2:]
+    tol = rtol * max(float(np.max(np.abs(r))) if n else 0.0, 1e-300)
+    if tail.size < 2 or np.max(np.abs(tail - tail[0])) <= tol:
+        return 1
+    # the candidate from the spectrum's peak, checked sample by sample (a period need not be whole)
+    spec = np.abs(np.fft.rfft(tail - tail.mean()))
+    k = int(np.argmax(spec[1:])) + 1
+    guess = tail.size / k
+    for p in sorted({int(np.floor(guess)), int(np.ceil(guess)), int(round(guess)) - 1, int(round(guess)) + 1}):
+        if 1 <= p <= n // 4 and np.max(np.abs(r[n // 2:] - r[n // 2 - p:n - p])) <= tol:
+            return p
+    return 0
+
+
+def deviation_rms(res: SimResult, *, windows: int = 4) -> np.ndarray | None:
+    """RMS (N, windows) of the true LVDT's deviation from the reference's periodic steady
+    state, ``y(t) − y(t − P)`` (P from :func:`reference_period`; y itself if the reference
+    is not periodic), over ``windows`` successive windows ending the run and together
+    covering its second half (None if a window would be shorter than 4 samples)."""
+    y = res.output("lvdt", measured=False)
+    n, t_len = y.shape
+    out = np.empty((n, windows))
+    # one period for a reference shared by all scenarios (a sweep's, a border search's), else one each
+    shared = res.r.strides[0] == 0 or bool(np.all(res.r == res.r[:1]))
+    for rows in ([np.arange(n)] if shared else [np.array([i]) for i in range(n)]):
+        p = reference_period(res.r[rows[0]])
+        w = (t_len - max(t_len // 2, p)) // windows
+        if w < 4:
+            return None
+        edges = t_len - w * np.arange(windows, -1, -1)
+        for i in range(windows):  # window by window: no full-length temporaries
+            z = y[rows, edges[i]:edges[i + 1]]
+            d = z - y[rows, edges[i] - p:edges[i + 1] - p] if p else z
+            with np.errstate(invalid="ignore", over="ignore"):
+                out[rows, i] = np.sqrt(np.mean(d * d, axis=1))
+    return out
+
+
+def loop_stable(res: SimResult, *, windows: int = 4, growth: float = 1.5, visible: float = 1.0,
+                blowup: float = 10.0, pinned: float = 0.5) -> np.ndarray:
+    """Per scenario (N,): the loop stayed stable, judged on the second half of the run.
+
+    The one stability criterion of the workbench (the sweeps' ``stable``, the border
+    searches, the tracking metrics). Unstable is any of:
+
+    * a non-finite output or torque anywhere in the run;
+    * blown up: |LVDT| above ``blowup`` × the reference's amplitude in the second half;
+    * pinned: the torque at its limit more than ``pinned`` of the second half;
+    * sustained growth of the LVDT's deviation from the reference's periodic steady
+      state (:func:`deviation_rms`, the second half cut into ``windows`` windows): its
+      RMS rises from every window to the next, by more than ``growth`` × from the first
+      to the last, and ends above ``visible`` × the reference's RMS.
+
+    Why the deviation and not the envelope of y: in a stable loop it decays to the noise
+    floor whatever the forced motion, while an unstable mode grows in it exponentially;
+    in max |y| the forced 1 mm sine masks a slowly growing mode and beats with it. A
+    settling transient falls; a change of level (an adaptive controller retuning, the
+    motion arriving after a long delay) rises once and stops; noise and stick-slip bursts
+    stay a small fraction of the motion (µm against the millimetres of a growing mode):
+    none of these is instability.
+    """
+    n, t_len = res.r.shape
+    start = t_len // 2
+    lvdt = res.output("lvdt", measured=False)
+    finite = np.all(np.isfinite(res.y_true), axis=(1, 2)) & np.all(np.isfinite(res.torque_nm), axis=1)
+    amp = np.max(np.abs(res.r), axis=1)
+    r_rms = np.sqrt(np.mean(res.r[:, start:] ** 2, axis=1))
+    with np.errstate(invalid="ignore", over="ignore"):
+        blown = (amp > 0) & ~(np.max(np.abs(lvdt[:, start:]), axis=1) <= blowup * amp)
+        at_limit = np.mean(res.saturated[:, start:], axis=1) > pinned
+        rms = deviation_rms(res, windows=windows)
+        grows = np.zeros(n, dtype=bool) if rms is None else (
+            np.all(rms[:, 1:] > rms[:, :-1], axis=1) & (rms[:, -1] > growth * rms[:, 0]) & (rms[:, -1] > visible * r_rms))
+    return finite & ~blown & ~at_limit & ~grows
+
+
 def tracking_metrics(res: SimResult, *, window_s: float = 1.0, dt_s: float = 1e-3) -> TrackingMetrics:
-    """Metrics over the last ``window_s`` of a run (the LVDT against the reference)."""
+    """Metrics over the last ``window_s`` of a run (the LVDT against the reference);
+    ``stable`` from :func:`loop_stable` (the second half of the run)."""
     n = max(int(round(window_s / dt_s)), 4)
     y = res.output("lvdt", measured=False)[:, -n:]
     r = res.r[:, -n:]
     tau = res.torque_nm[:, -n:]
     e = y - r
-    finite = np.all(np.isfinite(y), axis=1)
-    amp = np.max(np.abs(r), axis=1)
-    half = n // 2
-    first, second = np.max(np.abs(y[:, :half]), axis=1), np.max(np.abs(y[:, half:]), axis=1)
     sat = np.mean(res.saturated[:, -n:], axis=1)
-    stable = finite & (np.max(np.abs(y), axis=1) < 10 * amp) & (sat < 0.5) & (second <= 1.2 * first + 1e-12)
     return TrackingMetrics(
         rms_error_m=np.sqrt(np.mean(e**2, axis=1)),
         amplitude_ratio=np.sqrt(np.mean(y**2, axis=1)) / np.maximum(np.sqrt(np.mean(r**2, axis=1)), 1e-300),
         peak_torque_nm=np.max(np.abs(res.torque_nm), axis=1),
         torque_rate_rms_nm_per_s=np.sqrt(np.mean((np.diff(tau, axis=1) / dt_s) ** 2, axis=1)),
         saturated_fraction=sat,
-        stable=stable,
+        stable=loop_stable(res),
     )
 
 
