@@ -1,6 +1,12 @@
 """Sweeps: the draw, the scenario file, the controller registry, and the same rows from every executor."""
 
 import json
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
 
 import numpy as np
 import pandas as pd
@@ -291,3 +297,65 @@ def test_a_controller_that_does_not_pickle_is_designed_again_in_the_worker():
     rebuilt = _run_chunk(_Chunk(controller=None, **common))
     for key, value in shipped.items():
         np.testing.assert_array_equal(value, rebuilt[key])
+
+
+# --- refusals and interruption ---------------------------------------------------------------------
+
+def test_window_longer_than_the_duration_is_refused_at_once(capsys, tmp_path, monkeypatch):
+    monkeypatch.chdir(tmp_path)
+    code, _, err = cli(capsys, "sweep", "--window", "5", "--duration", "2", "--quiet")
+    assert code == 2 and err == "workbench: error: --window 5 s is longer than --duration 2 s\n"
+    assert not list(tmp_path.iterdir())
+    with pytest.raises(WorkbenchError, match=r"the window \(0.5 s\) is longer than the duration \(0.3 s\)"):
+        run_sweep(n_scenarios=2, duration_s=0.3, window_s=0.5)
+    # no --window: the last second, or the whole run when it is shorter
+    assert run_sweep(n_scenarios=1, duration_s=0.3).window_s == pytest.approx(0.3)
+
+
+def _group(pgid: int) -> list[int]:
+    """Processes of the process group ``pgid`` (Linux /proc: pgrp is the 5th field of stat)."""
+    pids = []
+    for d in os.listdir("/proc"):
+        if d.isdigit():
+            try:
+                stat = open(f"/proc/{d}/stat").read()
+            except OSError:
+                continue
+            if int(stat[stat.rindex(")") + 2:].split()[2]) == pgid:
+                pids.append(int(d))
+    return pids
+
+
+@pytest.mark.skipif(not os.path.isdir("/proc") or os.name != "posix", reason="needs POSIX process groups and /proc")
+@pytest.mark.parametrize("executor, processes", [("local", 1), ("processes", 4), ("dask", 3)])
+def test_ctrl_c_is_one_line_exit_130_no_output_and_no_worker_left(tmp_path, executor, processes):
+    # SIGINT to the whole process group, as a terminal sends it, while the sweep computes
+    if executor == "dask":
+        pytest.importorskip("distributed")
+    out = tmp_path / "rows.csv"
+    argv = [sys.executable, "-m", "workbench.cli", "sweep", "--scenarios", "2", "--duration", "600", "--executor",
+            executor, "--out", str(out)] + ([] if executor == "local" else ["--workers", "2"])
+    env = {**os.environ, "PYTHONPATH": os.pathsep.join([str(Path(sweep.__file__).parents[1]),
+                                                        os.environ.get("PYTHONPATH", "")])}
+    proc = subprocess.Popen(argv, stdout=subprocess.PIPE, stderr=subprocess.PIPE, start_new_session=True, env=env,
+                            cwd=tmp_path)
+    try:
+        # computing: the workers are up (parent, resource tracker, forkserver or spawned workers), then a bit
+        deadline = time.monotonic() + 30
+        while len(_group(proc.pid)) < processes and time.monotonic() < deadline and proc.poll() is None:
+            time.sleep(0.1)
+        time.sleep(2.0 if executor == "local" else 1.0)  # local: past the imports
+        assert proc.poll() is None, proc.stderr.read().decode()
+        os.killpg(proc.pid, signal.SIGINT)
+        stdout, stderr = proc.communicate(timeout=30)
+    finally:
+        if proc.poll() is None:
+            os.killpg(proc.pid, signal.SIGKILL)
+            proc.wait()
+    assert proc.returncode == 130
+    assert stderr.decode() == "workbench: interrupted\n" and stdout == b""
+    assert not list(tmp_path.iterdir())  # neither rows nor sidecar nor a temporary file
+    deadline = time.monotonic() + 5
+    while _group(proc.pid) and time.monotonic() < deadline:  # the workers went down with the parent
+        time.sleep(0.1)
+    assert _group(proc.pid) == []

@@ -243,14 +243,16 @@ def _cmd_sweep(args) -> int:
 def _sweep(args) -> int:
     from .sweep import ScenarioSpace, check_sweep_output, load_space, make_controller, run_sweep, write_sweep
 
+    if args.window is not None and args.window > args.duration:
+        raise WorkbenchError(f"--window {args.window:g} s is longer than --duration {args.duration:g} s")
     make_controller(args.controller)  # an unknown name fails at once, before the output checks
     out = check_sweep_output(args.out, force=args.force)  # before the run, not after
     space = load_space(args.scenario_file) if args.scenario_file is not None else ScenarioSpace()
     res = run_sweep(space, n_scenarios=args.scenarios, duration_s=args.duration, controller=args.controller,
                     seed=args.seed, executor=args.executor, scheduler=args.scheduler, workers=args.workers,
-                    chunk_scenarios=args.chunk, window_s=args.window, progress=not args.quiet)
+                    chunk_scenarios=args.chunk, window_s=args.window, progress=not args.quiet and sys.stderr.isatty())
     given = [("--scheduler", args.scheduler), ("--workers", args.workers), ("--chunk", args.chunk),
-             ("--scenario-file", args.scenario_file), ("--window", None if args.window == 1.0 else f"{args.window:g}")]
+             ("--scenario-file", args.scenario_file), ("--window", None if args.window is None else f"{args.window:g}")]
     command = (f"workbench sweep --scenarios {args.scenarios} --duration {args.duration:g} --controller {args.controller} "
                f"--seed {args.seed} --executor {args.executor}"
                + "".join(f" {flag} {value}" for flag, value in given if value is not None) + f" --out {args.out}")
@@ -399,8 +401,9 @@ def build_parser() -> argparse.ArgumentParser:
                    help="scenarios per chunk (default: what fits in 512 MiB, at least one chunk per worker)")
     s.add_argument("--scenario-file", type=Path, default=None, metavar="PATH",
                    help="parameter ranges, TOML or JSON (see workbench/sweep.py)")
-    s.add_argument("--window", type=_positive, default=1.0, metavar="S",
-                   help="the metrics judge the last S seconds (default 1)")
+    s.add_argument("--window", type=_positive, default=None, metavar="S",
+                   help="the tracking metrics judge the last S seconds, at most the duration (default 1, or the "
+                        "whole run if shorter)")
     s.add_argument("--out", type=Path, default=Path("sweep.csv"), metavar="PATH.csv",
                    help="rows as CSV, settings and summary beside it as PATH.json (default sweep.csv)")
     s.add_argument("--force", action="store_true", help="overwrite an existing output")

@@ -3,9 +3,11 @@
 A sweep draws ``N`` variations of the nonlinear knee around the retuned build, runs a
 controller designed on the *nominal* knee (fixed, never retuned) against each for
 ``duration_s`` at 1 kHz on the report's 1 mm 4 Hz sine, and returns one row per
-scenario: the drawn parameters and the tracking metrics of
+scenario: the drawn parameters, the tracking metrics of
 :func:`workbench.control.robustness.tracking_metrics` (judged on the last
-``window_s``).
+``window_s``) and ``stable`` (:func:`workbench.control.robustness.loop_stable`, judged
+on the run's second half: no sustained growth, blow-up or non-finite value; a
+transient that settles is not instability).
 
 Drawn parameters (:class:`ScenarioSpace`; every range settable from a TOML or JSON
 file, :func:`load_space`), each applied to the retuned build:
@@ -429,31 +431,84 @@ def _worker_environment():
                 os.environ[k] = v
 
 
+@contextlib.contextmanager
+def _sigint_blocked():
+    """SIGINT blocked in this thread while worker processes (and threads) are started inside.
+
+    Why: a terminal's Ctrl-C goes to the whole process group; a worker that receives it dies
+    with a KeyboardInterrupt traceback of its own. Processes and threads inherit the signal
+    mask, so workers started in here never see SIGINT; the parent, unblocked afterwards,
+    gets it (a Ctrl-C meanwhile is held and delivered then) and shuts the workers down.
+    """
+    block = getattr(__import__("signal"), "pthread_sigmask", None)
+    if block is None:  # not POSIX: the workers' initializer ignores SIGINT instead
+        yield
+        return
+    import signal
+    from multiprocessing import resource_tracker
+
+    # started first: its start unblocks SIGINT in the calling thread, undoing the block below
+    resource_tracker.ensure_running()
+    old = signal.pthread_sigmask(signal.SIG_BLOCK, {signal.SIGINT})
+    try:
+        yield
+    finally:
+        signal.pthread_sigmask(signal.SIG_SETMASK, old)
+
+
+def _ignore_sigint() -> None:
+    """Worker initializer: Ctrl-C is the parent's to handle."""
+    import signal
+
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+
+
+def _terminate_pool(pool) -> None:
+    """Stop a ProcessPoolExecutor's workers now (shutdown alone waits for the running chunks)."""
+    stop = getattr(pool, "terminate_workers", None)  # Python >= 3.14
+    if stop is not None:
+        stop()
+        return
+    for proc in list(getattr(pool, "_processes", {}).values()):
+        with contextlib.suppress(OSError, AttributeError):
+            proc.terminate()
+
+
 def _run_processes(chunks: list[_Chunk], bar, *, workers: int) -> list[dict]:
     from concurrent.futures import ProcessPoolExecutor, as_completed
 
     out: list[dict | None] = [None] * len(chunks)
-    with _worker_environment(), ProcessPoolExecutor(max_workers=workers, mp_context=_mp_context()) as pool:
-        futures = {pool.submit(_run_chunk, c): i for i, c in enumerate(chunks)}
-        try:
-            for fut in as_completed(futures):
-                i = futures[fut]
-                out[i] = fut.result()
-                bar.update(chunks[i].ids.size * chunks[i].n_steps)
+    with _worker_environment(), _sigint_blocked():
+        pool = ProcessPoolExecutor(max_workers=workers, mp_context=_mp_context(), initializer=_ignore_sigint)
+        try:  # the workers start as the chunks are submitted (one per chunk up to `workers`)
+            futures = {pool.submit(_run_chunk, c): i for i, c in enumerate(chunks)}
         except BaseException:
-            for fut in futures:
-                fut.cancel()
+            pool.shutdown(wait=True, cancel_futures=True)
             raise
+    try:
+        for fut in as_completed(futures):
+            i = futures[fut]
+            out[i] = fut.result()
+            bar.update(chunks[i].ids.size * chunks[i].n_steps)
+    except BaseException:  # Ctrl-C, or a chunk failed: nothing more to wait for
+        _terminate_pool(pool)
+        raise
+    finally:
+        pool.shutdown(wait=True, cancel_futures=True)
     return out
 
 
 @contextlib.contextmanager
 def _dask_client(scheduler: str | None, workers: int):
+    import logging
+
     try:
-        from dask.distributed import Client, LocalCluster
+        # imported with SIGINT blocked: the import starts dask's loop thread, which later starts
+        # the workers, and threads and processes inherit the mask (see _sigint_blocked)
+        with _sigint_blocked():
+            from dask.distributed import Client, LocalCluster
     except ImportError:
         raise WorkbenchError("the dask executor needs the optional extra: python -m pip install -e '.[dask]'") from None
-    import logging
 
     with contextlib.ExitStack() as stack:
         if scheduler:
@@ -463,9 +518,10 @@ def _dask_client(scheduler: str | None, workers: int):
                 raise WorkbenchError(f"cannot reach the dask scheduler at {scheduler} ({type(exc).__name__}: "
                                      f"{exc})") from None
         else:
-            cluster = stack.enter_context(LocalCluster(n_workers=workers, threads_per_worker=1, processes=True,
-                                                       dashboard_address=None, silence_logs=logging.ERROR))
-            client = stack.enter_context(Client(cluster))
+            with _sigint_blocked():  # the cluster's loop thread and worker processes never see Ctrl-C
+                cluster = stack.enter_context(LocalCluster(n_workers=workers, threads_per_worker=1, processes=True,
+                                                           dashboard_address=None, silence_logs=logging.ERROR))
+                client = stack.enter_context(Client(cluster))
         yield client
 
 
@@ -479,8 +535,23 @@ def _run_dask(chunks: list[_Chunk], bar, *, client) -> list[dict]:
             i = index[fut.key]
             bar.update(chunks[i].ids.size * chunks[i].n_steps)
         return client.gather(futures)
+    except KeyboardInterrupt:
+        # the workers, busy inside a chunk, lose the scheduler when the cluster closes and log
+        # each heartbeat that fails: an interrupted sweep says one line, the CLI's
+        with contextlib.suppress(Exception):
+            client.run(_silence_logs)
+        _silence_logs()
+        raise
     finally:
-        client.cancel(futures)
+        with contextlib.suppress(Exception):
+            client.cancel(futures)
+
+
+def _silence_logs() -> None:
+    import logging
+
+    for name in ("distributed", "tornado", "asyncio"):
+        logging.getLogger(name).setLevel(logging.CRITICAL + 1)
 
 
 # --- results -----------------------------------------------------------------------------------
@@ -573,7 +644,7 @@ def _default_workers() -> int:
 
 def run_scenarios(table: pd.DataFrame, *, controller: str = "lqg", duration_s: float = 10.0, seed: int = 0,
                   executor: str = "local", scheduler: str | None = None, workers: int | None = None,
-                  chunk_scenarios: int | None = None, window_s: float = 1.0, base: KneeParams | None = None,
+                  chunk_scenarios: int | None = None, window_s: float | None = None, base: KneeParams | None = None,
                   progress: bool = False, space: ScenarioSpace | None = None) -> SweepResult:
     """Run the closed loop on every row of ``table`` and return the rows with their metrics.
 
@@ -589,7 +660,9 @@ def run_scenarios(table: pd.DataFrame, *, controller: str = "lqg", duration_s: f
     workers : processes or LocalCluster workers (default: the usable cores).
     chunk_scenarios : scenarios per chunk (default: what fits in :data:`CHUNK_MEMORY_BYTES`,
         and at least one chunk per worker).
-    window_s : the metrics judge the last ``window_s`` (at most the duration).
+    window_s : the tracking metrics judge the last ``window_s``, at most the duration (default
+        1 s, or the whole run if shorter). Stability is judged on the run's second half
+        (:func:`workbench.control.robustness.loop_stable`).
     base : the nominal knee the scenarios vary and the controller is designed on
         (default the retuned build).
     progress : draw a tqdm bar (scenario-steps) on stderr.
@@ -602,7 +675,7 @@ def run_scenarios(table: pd.DataFrame, *, controller: str = "lqg", duration_s: f
     ``rms_error_m``, ``amplitude_ratio``, ``peak_torque_nm``,
     ``torque_rate_rms_nm_per_s``, ``saturated_fraction``, ``peak_lvdt_m`` (largest
     true spring deflection over the whole run), ``controller_fault`` and ``stable``
-    (the tracking metrics' stability test passed and the controller never faulted).
+    (:func:`workbench.control.robustness.loop_stable` passed and the controller never faulted).
     """
     from tqdm import tqdm
 
@@ -614,8 +687,10 @@ def run_scenarios(table: pd.DataFrame, *, controller: str = "lqg", duration_s: f
         raise WorkbenchError("--workers applies to the processes and dask executors, not local")
     if not (isinstance(duration_s, (int, float)) and math.isfinite(duration_s) and duration_s >= 8 * DT_S):
         raise WorkbenchError(f"duration must be at least {8 * DT_S:g} s, got {duration_s!r}")
-    if not (isinstance(window_s, (int, float)) and math.isfinite(window_s) and window_s > 0):
+    if window_s is not None and not (isinstance(window_s, (int, float)) and math.isfinite(window_s) and window_s > 0):
         raise WorkbenchError(f"window must be a number > 0, got {window_s!r}")
+    if window_s is not None and window_s > round(duration_s / DT_S) * DT_S + 1e-12:
+        raise WorkbenchError(f"the window ({window_s:g} s) is longer than the duration ({duration_s:g} s)")
     seed = _seed(seed)
     missing = [n for n in PARAMETERS if n not in table.columns]
     if missing:
@@ -639,7 +714,7 @@ def run_scenarios(table: pd.DataFrame, *, controller: str = "lqg", duration_s: f
     except ValueError as exc:  # a parameter KneeParams rejects (negative noise, ...)
         raise WorkbenchError(f"invalid scenario: {exc}") from None
     n_steps = int(round(duration_s / DT_S))
-    window = min(float(window_s), n_steps * DT_S)
+    window = min(1.0, n_steps * DT_S) if window_s is None else float(window_s)
 
     with contextlib.ExitStack() as stack:
         client = None
@@ -677,7 +752,7 @@ def run_scenarios(table: pd.DataFrame, *, controller: str = "lqg", duration_s: f
 
 def run_sweep(space: ScenarioSpace | None = None, *, n_scenarios: int = 1000, duration_s: float = 10.0,
               controller: str = "lqg", seed: int = 0, executor: str = "local", scheduler: str | None = None,
-              workers: int | None = None, chunk_scenarios: int | None = None, window_s: float = 1.0,
+              workers: int | None = None, chunk_scenarios: int | None = None, window_s: float | None = None,
               progress: bool = False) -> SweepResult:
     """Draw ``n_scenarios`` from ``space`` (default ranges) and run them (:func:`run_scenarios`).
 
