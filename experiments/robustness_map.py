@@ -82,8 +82,8 @@ test's {p.coulomb_nm * 1e3:.1f} mN·m at the motor); the second axis is the meas
 ({SPRINGS_N_PER_M.size} values, {SPRINGS_N_PER_M[0] / 1e3:g}–{SPRINGS_N_PER_M[-1] / 1e3:g} kN/m) or the
 loop delay ({DELAYS_S.size} values, {DELAYS_S[0] * 1e3:g}–{DELAYS_S[-1] * 1e3:g} ms); everything else is nominal.
 
-A cell is **unstable** if the tracking metrics' stability test fails (unbounded or growing,
-saturated half the window, or a non-finite command), **tracks** if it is stable, the LVDT moves
+A cell is **unstable** if the stability test fails (`robustness.loop_stable` on the run's second
+half: sustained growth, blown up, the torque at its limit half the time, or a non-finite command), **tracks** if it is stable, the LVDT moves
 with 0.5–2 × the reference's RMS and the RMS error is at most {TOLERANCE:g} × the same controller's
 error on the nominal knee (the criterion of `parameter-variation`), and **stable, does not
 track** otherwise: with much friction the knee simply sticks (error = the reference's RMS,
@@ -210,7 +210,7 @@ error, and the spring barely matters to it. What it does not survive is delay: a
 {_delay_sentence(first_pid, margin_s + p.delay_s, margin_s, p.delay_s)}
 
 **Stick-slip.** Far right on every map the command can no longer break the joint away and the knee
-sticks (error = the reference's RMS). {"Some runs near that border stick and slip irregularly and the envelope test (second half of the window above 1.2 × the first) calls them growing: " + ", ".join(f"{v['n_unstable_below_2mm']} of the {v['n_unstable']} unstable cells of {k.replace('_', ' × ')}" for k, v in flagged) + " never exceed 2 mm of spring travel; they are bursts, not divergence. The unstable PID cells at long delay reach " + f"{pid_d['peak_lvdt_m_unstable_max'] * 1e3:.3g} mm with the torque at its limit." if flagged else "No stick-slip run is flagged as unstable."}
+sticks (error = the reference's RMS). {"Some runs near that border stick and slip irregularly and the growth test (`loop_stable`: the deviation from the periodic motion rising window after window) calls them growing: " + ", ".join(f"{v['n_unstable_below_2mm']} of the {v['n_unstable']} unstable cells of {k.replace('_', ' × ')}" for k, v in flagged) + " never exceed 2 mm of spring travel; they are bursts, not divergence. The unstable PID cells at long delay reach " + f"{pid_d['peak_lvdt_m_unstable_max'] * 1e3:.3g} mm with the torque at its limit." if flagged else "No stick-slip run is flagged as unstable."}
 """)
     report.results.update(results)
     report.results["criterion"] = (f"unstable: tracking_metrics stability fails or the controller faults; tracks: stable, "

@@ -440,11 +440,11 @@ def _sigint_blocked():
     mask, so workers started in here never see SIGINT; the parent, unblocked afterwards,
     gets it (a Ctrl-C meanwhile is held and delivered then) and shuts the workers down.
     """
-    block = getattr(__import__("signal"), "pthread_sigmask", None)
-    if block is None:  # not POSIX: the workers' initializer ignores SIGINT instead
+    import signal
+
+    if not hasattr(signal, "pthread_sigmask"):  # not POSIX: the workers' initializer ignores SIGINT instead
         yield
         return
-    import signal
     from multiprocessing import resource_tracker
 
     # started first: its start unblocks SIGINT in the calling thread, undoing the block below
@@ -510,19 +510,46 @@ def _dask_client(scheduler: str | None, workers: int):
     except ImportError:
         raise WorkbenchError("the dask executor needs the optional extra: python -m pip install -e '.[dask]'") from None
 
-    with contextlib.ExitStack() as stack:
-        if scheduler:
-            try:
-                client = stack.enter_context(Client(scheduler, timeout="10s"))
-            except (OSError, TimeoutError, ValueError) as exc:
-                raise WorkbenchError(f"cannot reach the dask scheduler at {scheduler} ({type(exc).__name__}: "
-                                     f"{exc})") from None
-        else:
+    if scheduler:
+        try:
+            client = Client(scheduler, timeout="10s")
+        except (OSError, TimeoutError, ValueError) as exc:
+            raise WorkbenchError(f"cannot reach the dask scheduler at {scheduler} ({type(exc).__name__}: "
+                                 f"{exc})") from None
+        with client:  # someone else's cluster: on Ctrl-C only our futures go (see _run_dask)
+            yield client
+        return
+    saved: dict[str, int] = {}
+    try:
+        with contextlib.ExitStack() as stack:
             with _sigint_blocked():  # the cluster's loop thread and worker processes never see Ctrl-C
                 cluster = stack.enter_context(LocalCluster(n_workers=workers, threads_per_worker=1, processes=True,
                                                            dashboard_address=None, silence_logs=logging.ERROR))
                 client = stack.enter_context(Client(cluster))
-        yield client
+            try:
+                yield client
+            except KeyboardInterrupt:
+                # the workers, busy inside a chunk, lose the scheduler as the cluster closes and log
+                # every heartbeat that fails; an interrupted sweep says one line, the CLI's
+                with contextlib.suppress(Exception):
+                    client.run(_silence_logs)
+                saved = _silence_logs()
+                raise
+    finally:
+        for name, level in saved.items():  # this process's loggers as they were
+            logging.getLogger(name).setLevel(level)
+
+
+def _silence_logs() -> dict[str, int]:
+    """Mute dask's loggers (and the event loop's) in this process; returns their former levels."""
+    import logging
+
+    saved = {}
+    for name in ("distributed", "tornado", "asyncio"):
+        log = logging.getLogger(name)
+        saved[name] = log.level
+        log.setLevel(logging.CRITICAL + 1)
+    return saved
 
 
 def _run_dask(chunks: list[_Chunk], bar, *, client) -> list[dict]:
@@ -535,23 +562,9 @@ def _run_dask(chunks: list[_Chunk], bar, *, client) -> list[dict]:
             i = index[fut.key]
             bar.update(chunks[i].ids.size * chunks[i].n_steps)
         return client.gather(futures)
-    except KeyboardInterrupt:
-        # the workers, busy inside a chunk, lose the scheduler when the cluster closes and log
-        # each heartbeat that fails: an interrupted sweep says one line, the CLI's
-        with contextlib.suppress(Exception):
-            client.run(_silence_logs)
-        _silence_logs()
-        raise
     finally:
         with contextlib.suppress(Exception):
             client.cancel(futures)
-
-
-def _silence_logs() -> None:
-    import logging
-
-    for name in ("distributed", "tornado", "asyncio"):
-        logging.getLogger(name).setLevel(logging.CRITICAL + 1)
 
 
 # --- results -----------------------------------------------------------------------------------

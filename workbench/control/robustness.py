@@ -9,10 +9,10 @@ Criteria (per scenario, on the last ``window_s`` of the run, the reference a sin
 
 * **stable** (:func:`loop_stable`, judged on the second half of the *run*, not on the
   window): finite, |LVDT| below 10× the reference amplitude, the torque at its limit
-  less than half the time, and no sustained growth of the outputs' deviation from the
+  less than half the time, and no sustained growth of the LVDT's deviation from the
   reference's periodic steady state (its RMS over four successive windows rising in
-  each and by more than 1.5× in all); a transient that settles or a change of level
-  (an adaptive controller retuning) is not instability;
+  each, by more than 1.5× in all, to more than the reference's RMS); a transient that
+  settles or a change of level (an adaptive controller retuning) is not instability;
 * **tracks**: the motion is there, RMS(y)/RMS(r) between 0.5 and 2, and the RMS
   tracking error is at most ``tolerance`` × the controller's own nominal RMS error
   (default 1.5: each controller is judged against what it does on the nominal plant,
