@@ -76,6 +76,11 @@ def reference_period(r: np.ndarray, *, rtol: float = 1e-9) -> int:
     return 0
 
 
+def _shared(r: np.ndarray) -> bool:
+    """All scenarios run on the same reference (a broadcast row, or equal rows)."""
+    return r.shape[0] <= 1 or r.strides[0] == 0 or bool(np.all(r == r[:1]))
+
+
 def deviation_rms(res: SimResult, *, windows: int = 4) -> np.ndarray | None:
     """RMS (N, windows) of the true LVDT's deviation from the reference's periodic steady
     state, ``y(t) − y(t − P)`` (P from :func:`reference_period`; y itself if the reference
@@ -85,8 +90,7 @@ def deviation_rms(res: SimResult, *, windows: int = 4) -> np.ndarray | None:
     n, t_len = y.shape
     out = np.empty((n, windows))
     # one period for a reference shared by all scenarios (a sweep's, a border search's), else one each
-    shared = res.r.strides[0] == 0 or bool(np.all(res.r == res.r[:1]))
-    for rows in ([np.arange(n)] if shared else [np.array([i]) for i in range(n)]):
+    for rows in ([np.arange(n)] if _shared(res.r) else [np.array([i]) for i in range(n)]):
         p = reference_period(res.r[rows[0]])
         w = (t_len - max(t_len // 2, p)) // windows
         if w < 4:
@@ -127,8 +131,9 @@ def loop_stable(res: SimResult, *, windows: int = 4, growth: float = 1.5, visibl
     start = t_len // 2
     lvdt = res.output("lvdt", measured=False)
     finite = np.all(np.isfinite(res.y_true), axis=(1, 2)) & np.all(np.isfinite(res.torque_nm), axis=1)
-    amp = np.max(np.abs(res.r), axis=1)
-    r_rms = np.sqrt(np.mean(res.r[:, start:] ** 2, axis=1))
+    ref = res.r[:1] if _shared(res.r) else res.r  # no (N, T) temporaries for a shared reference
+    amp = np.broadcast_to(np.max(np.abs(ref), axis=1), (n,))
+    r_rms = np.broadcast_to(np.sqrt(np.mean(ref[:, start:] ** 2, axis=1)), (n,))
     with np.errstate(invalid="ignore", over="ignore"):
         blown = (amp > 0) & ~(np.max(np.abs(lvdt[:, start:]), axis=1) <= blowup * amp)
         at_limit = np.mean(res.saturated[:, start:], axis=1) > pinned
