@@ -156,6 +156,43 @@ def _summary_lines(ident) -> list[str]:
     return lines
 
 
+#: Records longer than this (samples) get a progress bar on ``identify`` and ``retune``.
+LONG_RECORD_SAMPLES = 200_000
+
+
+def _show_progress(args, n_samples: int) -> bool:
+    """A progress bar for a long record, unless ``--quiet`` or stderr is not a terminal (a log, a pipe)."""
+    return not args.quiet and n_samples > LONG_RECORD_SAMPLES and sys.stderr.isatty()
+
+
+def _one_blas_thread(func):
+    """Run ``func(args)`` with one BLAS thread unless the user set one (before numpy loads, as ``sweep``).
+
+    Identification's linear algebra is tall-skinny QR in cache-sized blocks and small solves,
+    which BLAS threads only slow down: on the 2-core test machine under load, 2.3 M x 33 took
+    1.3 s with one thread and 5-100 s with two.
+    """
+    import functools
+    import os
+
+    @functools.wraps(func)
+    def wrapper(args) -> int:
+        names = ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS")
+        saved = {n: os.environ.get(n) for n in names}
+        for n in names:
+            os.environ.setdefault(n, "1")
+        try:
+            return func(args)
+        finally:
+            for n, v in saved.items():
+                if v is None:
+                    os.environ.pop(n, None)
+                else:
+                    os.environ[n] = v
+    return wrapper
+
+
+@_one_blas_thread
 def _cmd_identify(args) -> int:
     from .data import read_any
     from .files import atomic_write_json, check_writable
@@ -167,7 +204,8 @@ def _cmd_identify(args) -> int:
     band = _band(args.band)
     ident = identify_record(rec, model=args.model, band_hz=band,
                             stiffness_nm_per_rad=args.stiffness, spring_n_per_m=args.spring,
-                            input_gain_nm_per_a=args.input_gain, no_stiffness=args.no_stiffness)
+                            input_gain_nm_per_a=args.input_gain, no_stiffness=args.no_stiffness,
+                            progress=_show_progress(args, rec.n_samples))
     print(f"{args.data}: {rec.n_samples} samples at {rec.fs_hz:g} Hz, input '{rec.input}', output '{rec.output}'")
     print("\n".join(_summary_lines(ident)))
     if args.json is not None:
@@ -176,6 +214,7 @@ def _cmd_identify(args) -> int:
     return 0
 
 
+@_one_blas_thread
 def _cmd_retune(args) -> int:
     from .control.retune import retune
     from .data import read_any
@@ -184,7 +223,8 @@ def _cmd_retune(args) -> int:
     if args.json is not None:
         check_writable(args.json, force=args.force)
     rec = read_any(args.data, input=args.input, output=args.output)
-    r = retune(rec, spring_n_per_m=args.spring, stiffness_nm_per_rad=args.stiffness)
+    r = retune(rec, spring_n_per_m=args.spring, stiffness_nm_per_rad=args.stiffness,
+               progress=_show_progress(args, rec.n_samples))
     v = r.identified
     print(f"{args.data}: identified b0 = {v['b0']:.5g}, a1 = {v['a1']:.5g} 1/s, a0 = {v['a0']:.5g} 1/s^2, "
           f"delay = {v['delay_s'] * 1e3:.3f} ms (fit {v['fit_percent']:.1f} %)")
@@ -363,6 +403,7 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--no-stiffness", action="store_true", help="physical model without the K q term (rigid joint)")
     s.add_argument("--json", type=Path, default=None, metavar="PATH", help="write the estimates as a flat JSON object")
     s.add_argument("--force", action="store_true", help="overwrite an existing --json file")
+    s.add_argument("--quiet", action="store_true", help="no progress bar (shown on a terminal for records over 200 000 samples)")
     s.set_defaults(func=_cmd_identify)
 
     s = sub.add_parser("retune", help="identify a new open-loop record and redesign LQG and PID with the same weights")
@@ -375,6 +416,7 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--output", default=None, help="output column (default from the sidecar, else 'y')")
     s.add_argument("--json", type=Path, default=None, metavar="PATH", help="write K, L, Kdc, bandwidth_hz, identified")
     s.add_argument("--force", action="store_true", help="overwrite an existing --json file")
+    s.add_argument("--quiet", action="store_true", help="no progress bar (shown on a terminal for records over 200 000 samples)")
     s.set_defaults(func=_cmd_retune)
 
     s = sub.add_parser("info", help="validate a record (CSV + optional JSON sidecar) and summarise it")

@@ -219,14 +219,20 @@ def _make(
     min_samples,
     require_excitation,
     meta_where,
+    copy=True,
 ) -> Record:
-    """Validate and build a Record; data errors name ``source``, metadata errors ``meta_where``."""
+    """Validate and build a Record; data errors name ``source``, metadata errors ``meta_where``.
+
+    ``copy=False`` (the CSV reader, whose arrays nobody else holds) keeps float64 arrays
+    as they are instead of copying each column once more.
+    """
     where = source
     if isinstance(min_samples, bool) or not isinstance(min_samples, (int, np.integer)) or min_samples < 2:
         raise ValueError(f"min_samples must be an integer >= 2, got {min_samples!r}")
 
+    as_float = np.array if copy else np.asarray
     try:
-        t = np.array(t, dtype=float)
+        t = as_float(t, dtype=float)
     except (TypeError, ValueError):
         raise DataError("time is not numeric", path=where) from None
     if t.ndim != 1:
@@ -242,7 +248,7 @@ def _make(
     for name, values in signals.items():
         _check_name(name, where)
         try:
-            a = np.array(values, dtype=float)
+            a = as_float(values, dtype=float)
         except (TypeError, ValueError):
             raise DataError(f"column {name!r} is not numeric", path=where) from None
         if a.ndim != 1 or a.size != n:
@@ -458,6 +464,61 @@ def _parse_column(name: str, values: np.ndarray, path: Path) -> np.ndarray:
     return out
 
 
+# Bytes a plain numeric CSV body consists of. A body with any other byte (letters such as
+# "nan", "inf" or "True", non-ASCII text) is read as text, cell by cell, as before: pandas'
+# float parser accepts some tokens float() refuses (e.g. "True" as 1.0).
+_NUMERIC_BYTES = b"0123456789eE.+-, \t\r\n\""
+_SCAN_BYTES = 1 << 24
+
+
+def _plain_numeric(path: Path) -> bool:
+    """True if every byte after the header line is one of :data:`_NUMERIC_BYTES`."""
+    try:
+        with open(path, "rb") as fh:
+            fh.readline()
+            while chunk := fh.read(_SCAN_BYTES):
+                if chunk.translate(None, _NUMERIC_BYTES):
+                    return False
+    except OSError:
+        return False  # the text path reports it
+    return True
+
+
+def _pandas_read(path: Path, names: list[str], **options) -> pd.DataFrame:
+    """``pandas.read_csv`` with our errors; ``ValueError`` (a cell ``dtype`` refuses) passes through."""
+    try:
+        # index_col=False stops pandas turning a surplus column into an index; its
+        # ParserWarning about the lost data is made an error.
+        with warnings.catch_warnings():
+            warnings.simplefilter("error", pd.errors.ParserWarning)
+            frame = pd.read_csv(path, keep_default_na=False, skip_blank_lines=True, index_col=False,
+                                encoding="utf-8-sig", engine="c", **options)
+    except pd.errors.EmptyDataError:
+        raise DataError("file is empty", path=path) from None
+    except pd.errors.ParserWarning:
+        raise DataError(
+            f"not a valid CSV file (data rows have more fields than the {len(names)} header columns)", path=path
+        ) from None
+    except (pd.errors.ParserError, UnicodeDecodeError) as exc:
+        raise DataError(f"not a valid CSV file ({_parser_detail(exc)})", path=path) from None
+    except ValueError as exc:
+        if options.get("dtype") != str:
+            raise
+        raise DataError(f"not a valid CSV file ({_parser_detail(exc)})", path=path) from None
+    if frame.shape[1] != len(names):
+        raise DataError(f"header has {len(names)} columns but the data has {frame.shape[1]}", path=path)
+    return frame
+
+
+def _parser_detail(exc: Exception) -> str:
+    text = str(exc).strip()
+    m = re.search(r"Expected (\d+) fields in line (\d+), saw (\d+)", text)
+    if m:
+        # pandas counts file lines including the header; we count data rows.
+        return f"row {int(m[2]) - 1} has {m[3]} fields, the header has {m[1]}"
+    return text.splitlines()[0] if text else type(exc).__name__
+
+
 def _read_csv(path: Path) -> tuple[list[str], dict[str, np.ndarray]]:
     if not path.exists():
         raise DataError("file not found", path=path)
@@ -485,32 +546,19 @@ def _read_csv(path: Path) -> tuple[list[str], dict[str, np.ndarray]]:
         raise DataError(f"duplicate column {dupes[0]!r} in header", path=path)
     if TIME not in names:
         raise DataError(f"no 'time' column (columns: {_names(names)})", path=path)
-    try:
-        # All cells as text: we parse numbers ourselves for exact rounding and row numbers.
-        # index_col=False stops pandas turning a surplus column into an index; its
-        # ParserWarning about the lost data is made an error.
-        with warnings.catch_warnings():
-            warnings.simplefilter("error", pd.errors.ParserWarning)
-            frame = pd.read_csv(
-                path, dtype=str, keep_default_na=False, skip_blank_lines=True, index_col=False, encoding="utf-8-sig"
-            )
-    except pd.errors.EmptyDataError:
-        raise DataError("file is empty", path=path) from None
-    except pd.errors.ParserWarning:
-        raise DataError(
-            f"not a valid CSV file (data rows have more fields than the {len(names)} header columns)", path=path
-        ) from None
-    except (pd.errors.ParserError, UnicodeDecodeError, ValueError) as exc:
-        text = str(exc).strip()
-        m = re.search(r"Expected (\d+) fields in line (\d+), saw (\d+)", text)
-        if m:
-            # pandas counts file lines including the header; we count data rows.
-            detail = f"row {int(m[2]) - 1} has {m[3]} fields, the header has {m[1]}"
-        else:
-            detail = text.splitlines()[0] if text else type(exc).__name__
-        raise DataError(f"not a valid CSV file ({detail})", path=path) from None
-    if frame.shape[1] != len(names):
-        raise DataError(f"header has {len(names)} columns but the data has {frame.shape[1]}", path=path)
+    if _plain_numeric(path):
+        try:
+            # Fixed dtype straight from pandas' C parser: no text objects, one float64 array
+            # per column. Its parse equals float() on every token it accepts (it is correctly
+            # rounded, so 17-digit files round-trip bit-exactly); anything it refuses goes to
+            # the text path below, which names the bad cell.
+            frame = _pandas_read(path, names, dtype="float64", na_values=[""])
+        except ValueError:
+            frame = None
+        if frame is not None:
+            return names, {name: frame.iloc[:, i].to_numpy(dtype=float) for i, name in enumerate(names)}
+    # All cells as text: we parse numbers ourselves for exact rounding and row numbers.
+    frame = _pandas_read(path, names, dtype=str)
     columns = {
         name: _parse_column(name, frame.iloc[:, i].to_numpy(dtype=object), path) for i, name in enumerate(names)
     }
@@ -572,6 +620,7 @@ def read_record(
         min_samples=min_samples,
         require_excitation=require_excitation,
         meta_where=meta_where,
+        copy=False,
     )
     fs_side = side.get("fs_hz")
     if fs_side is not None:

@@ -36,21 +36,33 @@ class Retune:
 
 
 def retune(record: Record, *, spring_n_per_m: float | None = None, stiffness_nm_per_rad: float | None = None,
-           old_params: KneeParams | None = None) -> Retune:
-    """Identify ``record`` (open-loop, current -> LVDT) and redesign against ``old_params`` (default: first build)."""
+           old_params: KneeParams | None = None, progress: bool = False) -> Retune:
+    """Identify ``record`` (open-loop, current -> LVDT) and redesign against ``old_params`` (default: first build).
+
+    ``progress`` shows a bar on stderr over the stages (the SOPDT fit is the long one).
+    """
+    from tqdm import tqdm
+
     if (spring_n_per_m is None) == (stiffness_nm_per_rad is None):
         raise ValueError("give exactly one of spring_n_per_m and stiffness_nm_per_rad")
     old_params = old_params or first_build()
-    ident = identify_sopdt(record, spring_n_per_m=spring_n_per_m, stiffness_nm_per_rad=stiffness_nm_per_rad,
-                           params=old_params)
-    _, phys = ident.fitted
-    model = phys.reduced()
-    old = report_lqg(reduce(old_params))
-    new = report_lqg(model)
-    plant = second_order(model)
-    return Retune(
-        identified=ident.values, model=model, old=old, new=new,
-        old_analysis=analyse_loop(plant, old.controller_ss(), delay_s=model.delay_s),
-        new_analysis=analyse_loop(plant, new.controller_ss(), delay_s=model.delay_s),
-        old_pid=pid_simc(reduce(old_params).sopdt()), new_pid=pid_simc(model.sopdt()),
-    )
+    with tqdm(total=3, desc="retune: SOPDT fit", unit="stage", disable=not progress, leave=False) as bar:
+        ident = identify_sopdt(record, spring_n_per_m=spring_n_per_m, stiffness_nm_per_rad=stiffness_nm_per_rad,
+                               params=old_params)
+        bar.set_description("retune: LQG design")
+        bar.update()
+        _, phys = ident.fitted
+        model = phys.reduced()
+        old = report_lqg(reduce(old_params))
+        new = report_lqg(model)
+        plant = second_order(model)
+        bar.set_description("retune: loop analysis")
+        bar.update()
+        result = Retune(
+            identified=ident.values, model=model, old=old, new=new,
+            old_analysis=analyse_loop(plant, old.controller_ss(), delay_s=model.delay_s),
+            new_analysis=analyse_loop(plant, new.controller_ss(), delay_s=model.delay_s),
+            old_pid=pid_simc(reduce(old_params).sopdt()), new_pid=pid_simc(model.sopdt()),
+        )
+        bar.update()
+    return result

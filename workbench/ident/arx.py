@@ -82,6 +82,115 @@ def _lagged(x: np.ndarray, lags: Iterable[int], start: int) -> np.ndarray:
     return np.column_stack([x[start - lag : n - lag] for lag in lags]) if lags else np.empty((n - start, 0))
 
 
+#: Equations above which a regression is factored block by block (TSQR: the QR of each
+#: block of rows stacked under the R so far) instead of as one matrix. R is the same up to
+#: round-off and memory stays O(block x columns) rather than O(N x columns); smaller
+#: problems (every built-in record) keep the one-matrix path and its exact results.
+_BLOCKED_ABOVE = 1 << 17
+#: Rows per block: a block of a few MB stays in cache, where the Householder sweeps of a
+#: tall-skinny QR run (2.3 M x 33: 1.3 s in blocks of 4096 rows, 1.7 s in blocks of 65536).
+_BLOCK_ROWS = 1 << 14
+
+
+def _lag_block(u, y, ylags, ulags, k0: int, k1: int, out=None) -> np.ndarray:
+    """``[-y[k - ylags] | u[k - ulags] | y[k]]`` for rows ``k = k0 .. k1 - 1`` (into ``out`` if given)."""
+    if out is None:
+        out = np.empty((k1 - k0, len(ylags) + len(ulags) + 1), order="F")
+    for j, lag in enumerate(ylags):
+        np.negative(y[k0 - lag : k1 - lag], out=out[:, j])
+    for j, lag in enumerate(ulags, start=len(ylags)):
+        out[:, j] = u[k0 - lag : k1 - lag]
+    out[:, -1] = y[k0:k1]
+    return out
+
+
+def _factor(u, y, ylags, ulags, start: int, *, progress: bool = False) -> np.ndarray:
+    """R of the QR of ``[-y lags | u lags | y]`` over rows ``start .. N - 1``, by row blocks.
+
+    With ``p`` columns, ``R[:p-1, :p-1]`` is the R of the regression matrix ``Phi``,
+    ``R[:p-1, -1] = Q'y`` and ``R[-1, -1]**2 = |y - Q Q'y|^2``, the least-squares residual.
+    """
+    from tqdm import tqdm
+
+    n = y.size
+    p = len(ylags) + len(ulags) + 1
+    r = np.empty((0, p))
+    # Fortran order: LAPACK's layout, so the QR works in place without a copy
+    buf = np.empty((_BLOCK_ROWS + p, p), order="F")
+    with tqdm(total=n - start, desc="ARX regression", unit="rows", unit_scale=True, disable=not progress,
+              leave=False) as bar:
+        for k0 in range(start, n, _BLOCK_ROWS):
+            k1 = min(k0 + _BLOCK_ROWS, n)
+            m = r.shape[0]
+            a = buf[: m + k1 - k0]
+            a[:m] = r
+            _lag_block(u, y, ylags, ulags, k0, k1, out=a[m:])
+            r = scipy.linalg.qr(a, mode="raw", overwrite_a=True, check_finite=False)[1]  # the economic R
+            bar.update(k1 - k0)
+    return r
+
+
+def _fit_from_r(r: np.ndarray, n_eq: int, *, na: int, nb: int, nk: int, dt: float) -> ArxModel | None:
+    """The ARX fit from the augmented R of :func:`_factor` (columns ``[-y lags | u lags | y]``); None if rank-deficient.
+
+    The same estimate, rank test and covariance as the one-matrix path: the singular values
+    of ``R diag(1/scale)`` are those of the column-normalised regression matrix.
+    """
+    d = na + nb
+    scale = np.linalg.norm(r[:, :d], axis=0)  # |Phi e_j| = |R e_j|, Q being orthonormal
+    if np.any(scale == 0):
+        return None
+    r_n = np.triu(r[:d, :d]) / scale
+    qty = r[:d, d]
+    theta_n, _, rank, sv = np.linalg.lstsq(r_n, qty, rcond=None)
+    if rank < d or sv[-1] < _RANK_RTOL * sv[0]:
+        return None
+    theta = theta_n / scale
+    resid_perp = float(r[d, d]) ** 2 if r.shape[0] > d else 0.0
+    ssr = resid_perp + float(np.sum((qty - r_n @ theta_n) ** 2))
+    noise_var = ssr / (n_eq - d)
+    r_inv = scipy.linalg.solve_triangular(r_n, np.eye(d))
+    cov = noise_var * (r_inv @ r_inv.T) / np.outer(scale, scale)
+    return ArxModel(
+        na=na, nb=nb, nk=nk,
+        a=_readonly(np.concatenate([[1.0], theta[:na]])),
+        b=_readonly(theta[na:]),
+        dt_s=dt, noise_var=noise_var, cov=_readonly(cov), n_samples=int(n_eq),
+    )
+
+
+def _rank_error(na: int, nb: int, nk: int) -> FitError:
+    return FitError(
+        f"the regression matrix of ARX(na={na}, nb={nb}, nk={nk}) is rank-deficient: "
+        "the input does not excite the model enough (or the orders are too high)"
+    )
+
+
+class _GridFactor(NamedTuple):
+    """The augmented R of a selection grid's largest regression (columns ``[-y 1..n_y | u 0..n_u-1 | y]``)."""
+
+    r: np.ndarray
+    start: int
+    n_y: int
+    n_u: int
+
+
+def _fit_from_grid(g: _GridFactor, u: np.ndarray, y: np.ndarray, *, na: int, nb: int, nk: int,
+                   dt: float) -> ArxModel:
+    """``arx(u, y, na=, nb=, nk=)`` from the grid's factor: the candidate's columns of R, with
+    the few rows before the grid's common start (where this candidate's regressors already
+    exist) stacked under them. Equal to :func:`arx` up to round-off, at the cost of a QR of
+    ``n_y + n_u + 1`` rows instead of one over all samples."""
+    start = _max_lag(na, nb, nk)
+    cols = np.r_[0:na, g.n_y + nk : g.n_y + nk + nb, g.r.shape[1] - 1]
+    extra = _lag_block(u, y, range(1, na + 1), range(nk, nk + nb), start, g.start)
+    r = np.linalg.qr(np.vstack([g.r[:, cols], extra]), mode="r")
+    m = _fit_from_r(r, y.size - start, na=na, nb=nb, nk=nk, dt=dt)
+    if m is None:
+        raise _rank_error(na, nb, nk)
+    return m
+
+
 # --------------------------------------------------------------------------- model
 
 
@@ -240,12 +349,48 @@ def _simulate_fitted_state(b: np.ndarray, a: np.ndarray, u: np.ndarray, y: np.nd
         forced = scipy.signal.lfilter(b, a, u)
         if n_state == 0:
             return forced
-        # One lfilter call: row i is the free response from the unit state e_i.
-        free = scipy.signal.lfilter(b, a, np.zeros((n_state, u.size)), axis=-1, zi=np.eye(n_state))[0].T
+        if u.size > _BLOCKED_ABOVE:
+            free = _decaying_free_response(b, a, n_state, u.size)
+        else:
+            # One lfilter call: row i is the free response from the unit state e_i.
+            free = scipy.signal.lfilter(b, a, np.zeros((n_state, u.size)), axis=-1, zi=np.eye(n_state))[0].T
         if not (np.all(np.isfinite(forced)) and np.all(np.isfinite(free))):
             return np.full(u.size, np.nan)
-        zi = np.linalg.lstsq(free[:n], y[:n] - forced[:n], rcond=None)[0]
-    return forced + free @ zi
+        m = min(n, free.shape[0])  # past the free response's end it is zero: those rows do not move zi
+        zi = np.linalg.lstsq(free[:m], y[:m] - forced[:m], rcond=None)[0]
+    out = forced.copy()
+    out[: free.shape[0]] += free @ zi
+    return out
+
+
+#: The free response is cut where its state has fallen this far below the unit start:
+#: what is left is 1e-200 of the output, far below round-off, and computing it would run
+#: into subnormal numbers (below 1e-308), each costing about a hundred normal multiplies
+#: (a filter's recursion can stay subnormal forever instead of reaching zero).
+_FREE_DECAY = 1e-200
+#: Samples per chunk: the most that can overshoot into subnormals (pole radius 0.5 falls
+#: 108 decades, 1e-200 to 1e-308, in 360 samples; 0.96 in 6300).
+_FREE_CHUNK = 2048
+
+
+def _decaying_free_response(b: np.ndarray, a: np.ndarray, n_state: int, n: int) -> np.ndarray:
+    """Free responses of ``b/a`` from the unit states (``(m, n_state)``, ``m <= n``), cut where decayed.
+
+    Chunk by chunk, carrying the filter state; stops once the state (which fixes all that
+    follows) is below :data:`_FREE_DECAY` (the rest is taken as zero). A filter that does
+    not decay (unstable or marginal) is computed over all ``n`` samples, as before.
+    """
+    parts, zi, done = [], np.eye(n_state), 0
+    while done < n:
+        k = min(_FREE_CHUNK, n - done)
+        out, zi = scipy.signal.lfilter(b, a, np.zeros((n_state, k)), axis=-1, zi=zi)
+        parts.append(out)
+        done += k
+        if not (np.all(np.isfinite(out)) and np.all(np.isfinite(zi))):
+            break  # diverged: the caller returns NaN
+        if float(np.max(np.abs(zi))) < _FREE_DECAY:
+            break
+    return np.concatenate(parts, axis=1).T
 
 
 # --------------------------------------------------------------------------- fitting
@@ -306,13 +451,15 @@ def arx(u, y, *, na: int, nb: int, nk: int, dt_s: float) -> ArxModel:
             f"{y.size} samples give {max(n_eq, 0)} equations for {d} parameters "
             f"(na={na}, nb={nb}, nk={nk}); need at least {start + d + 1} samples"
         )
+    if n_eq > _BLOCKED_ABOVE:
+        m = _fit_from_r(_factor(u, y, range(1, na + 1), range(nk, nk + nb), start), n_eq, na=na, nb=nb, nk=nk, dt=dt)
+        if m is None:
+            raise _rank_error(na, nb, nk)
+        return m
     phi = np.hstack([-_lagged(y, range(1, na + 1), start), _lagged(u, range(nk, nk + nb), start)])
     solved = _solve(phi, y[start:])
     if solved is None:
-        raise FitError(
-            f"the regression matrix of ARX(na={na}, nb={nb}, nk={nk}) is rank-deficient: "
-            "the input does not excite the model enough (or the orders are too high)"
-        )
+        raise _rank_error(na, nb, nk)
     theta, resid, scale = solved
     noise_var = float(resid @ resid) / (n_eq - d)
     # Covariance from R of the QR of the normalised matrix: (Phi'Phi)^-1 = R^-1 R^-T
@@ -498,6 +645,7 @@ def arx_select(
     criterion: str = "aic",
     u_val=None,
     y_val=None,
+    progress: bool = False,
 ) -> ArxSelection:
     """Fit every ARX structure of a grid and pick one by a criterion.
 
@@ -517,6 +665,8 @@ def arx_select(
         Validation data: each candidate is simulated on ``u_val`` from the initial
         state fitted to ``y_val`` (``simulate(u_val, fit_initial_to=y_val)``) and
         scored with :func:`fit_percent`. Required for ``"validation"``.
+    progress : bool, optional
+        A progress bar on stderr over the factorisation and the candidates.
 
     Returns
     -------
@@ -534,6 +684,14 @@ def arx_select(
     that their criteria compare like with like; the regression matrix of the
     largest structure is factored once and each candidate takes a column subset.
     """
+    return _select(u, y, dt_s=dt_s, na=na, nb=nb, nk=nk, criterion=criterion, u_val=u_val, y_val=y_val,
+                   progress=progress)[0]
+
+
+def _select(u, y, *, dt_s, na, nb, nk, criterion, u_val, y_val, progress) -> tuple[ArxSelection, _GridFactor | None]:
+    """:func:`arx_select`, also returning the grid's factor when the blocked path made one."""
+    from tqdm import tqdm
+
     dt = _dt(dt_s)
     if criterion not in CRITERIA:
         raise ValueError(f"criterion must be one of {', '.join(map(repr, CRITERIA))}, got {criterion!r}")
@@ -557,57 +715,71 @@ def arx_select(
             f"{y.size} samples give {max(n_eq, 0)} equations at the grid's largest lag {start}; "
             f"need at least {start + d_max + 1}"
         )
-    n_y = max(na_grid)
-    phi = np.hstack([-_lagged(y, range(1, n_y + 1), start), _lagged(u, range(0, max(nk_grid) + max(nb_grid)), start)])
-    target = y[start:]
+    n_y, n_u = max(na_grid), max(nk_grid) + max(nb_grid)
     # One thin QR of the largest regression matrix, Phi = Q R: every candidate's
     # columns are Phi_S = Q R_S, so its least squares reduces to the small problem
     # min |Q'y - R_S theta| plus the fixed |y - Q Q'y|^2, with the same conditioning
     # as the full problem (no normal equations). Columns are normalised for the rank test.
-    scale = np.linalg.norm(phi, axis=0)
-    scale[scale == 0] = 1.0  # an all-zero column leaves R_S singular: caught below
-    q, r = np.linalg.qr(phi / scale)
-    qty = q.T @ target
-    ssr_perp = float(np.sum((target - q @ qty) ** 2))
+    grid = None
+    if n_eq > _BLOCKED_ABOVE:
+        # by row blocks: R of [Phi | y] holds Q'y and |y - Q Q'y| too, and no N x columns matrix is formed
+        r_aug = _factor(u, y, range(1, n_y + 1), range(0, n_u), start, progress=progress)
+        grid = _GridFactor(r=r_aug, start=start, n_y=n_y, n_u=n_u)
+        p = n_y + n_u
+        scale = np.linalg.norm(r_aug[:, :p], axis=0)
+        scale[scale == 0] = 1.0
+        r = np.triu(r_aug[:p, :p]) / scale
+        qty = r_aug[:p, p]
+        ssr_perp = float(r_aug[p, p]) ** 2
+    else:
+        phi = np.hstack([-_lagged(y, range(1, n_y + 1), start), _lagged(u, range(0, n_u), start)])
+        target = y[start:]
+        scale = np.linalg.norm(phi, axis=0)
+        scale[scale == 0] = 1.0  # an all-zero column leaves R_S singular: caught below
+        q, r = np.linalg.qr(phi / scale)
+        qty = q.T @ target
+        ssr_perp = float(np.sum((target - q @ qty) ** 2))
+        del q, phi
     if has_val:
         val_ref = np.linalg.norm(y_val - y_val.mean())
 
     rows = []
-    for a_order in na_grid:
-        for b_order in nb_grid:
-            for delay in nk_grid:
-                d = a_order + b_order
-                cols = np.r_[0:a_order, n_y + delay : n_y + delay + b_order]
-                r_s = r[:, cols]
-                theta_n, _, rank, sv = np.linalg.lstsq(r_s, qty, rcond=None)
-                row = dict(na=a_order, nb=b_order, nk=delay, n_params=d, loss=np.nan,
-                           aic=np.nan, bic=np.nan, fpe=np.nan, val_fit_percent=np.nan)
-                if rank == d and sv[-1] >= _RANK_RTOL * sv[0]:
-                    theta = theta_n / scale[cols]
-                    v = (ssr_perp + float(np.sum((qty - r_s @ theta_n) ** 2))) / n_eq
-                    log_v = math.log(v) if v > 0 else -math.inf  # V = 0: noise-free data
-                    row.update(
-                        loss=v,
-                        aic=n_eq * log_v + 2 * d,
-                        bic=n_eq * log_v + d * math.log(n_eq),
-                        fpe=v * (1 + d / n_eq) / (1 - d / n_eq),
-                    )
-                    if has_val:
-                        a_poly = np.concatenate([[1.0], theta[:a_order]])
-                        b_poly = np.concatenate([np.zeros(delay), theta[a_order:]])
-                        y_sim = _simulate_fitted_state(b_poly, a_poly, u_val, y_val)
-                        with np.errstate(all="ignore"):  # a diverging candidate scores -inf
-                            err = np.linalg.norm(y_val - y_sim)
-                        row["val_fit_percent"] = 100.0 * (1.0 - err / val_ref) if np.isfinite(err) else -np.inf
-                rows.append(row)
+    structures = [(a, b, k) for a in na_grid for b in nb_grid for k in nk_grid]
+    for a_order, b_order, delay in tqdm(structures, desc="ARX structures", unit="model", leave=False,
+                                        disable=not (progress and has_val)):
+        d = a_order + b_order
+        cols = np.r_[0:a_order, n_y + delay : n_y + delay + b_order]
+        r_s = r[:, cols]
+        theta_n, _, rank, sv = np.linalg.lstsq(r_s, qty, rcond=None)
+        row = dict(na=a_order, nb=b_order, nk=delay, n_params=d, loss=np.nan,
+                   aic=np.nan, bic=np.nan, fpe=np.nan, val_fit_percent=np.nan)
+        if rank == d and sv[-1] >= _RANK_RTOL * sv[0]:
+            theta = theta_n / scale[cols]
+            v = (ssr_perp + float(np.sum((qty - r_s @ theta_n) ** 2))) / n_eq
+            log_v = math.log(v) if v > 0 else -math.inf  # V = 0: noise-free data
+            row.update(
+                loss=v,
+                aic=n_eq * log_v + 2 * d,
+                bic=n_eq * log_v + d * math.log(n_eq),
+                fpe=v * (1 + d / n_eq) / (1 - d / n_eq),
+            )
+            if has_val:
+                a_poly = np.concatenate([[1.0], theta[:a_order]])
+                b_poly = np.concatenate([np.zeros(delay), theta[a_order:]])
+                y_sim = _simulate_fitted_state(b_poly, a_poly, u_val, y_val)
+                with np.errstate(all="ignore"):  # a diverging candidate scores -inf
+                    err = np.linalg.norm(y_val - y_sim)
+                row["val_fit_percent"] = 100.0 * (1.0 - err / val_ref) if np.isfinite(err) else -np.inf
+        rows.append(row)
 
     table = pd.DataFrame(rows, columns=["na", "nb", "nk", "n_params", "loss", "aic", "bic", "fpe", "val_fit_percent"])
     score = table["val_fit_percent"] if criterion == "validation" else -table[criterion]
     if score.isna().all():
         raise FitError("no ARX candidate could be fitted: every regression matrix is rank-deficient")
     pick = table.loc[score.fillna(-np.inf).idxmax()]
-    best = arx(u, y, na=int(pick.na), nb=int(pick.nb), nk=int(pick.nk), dt_s=dt)
-    return ArxSelection(best=best, table=table, criterion=criterion, n_samples=int(n_eq))
+    structure = dict(na=int(pick.na), nb=int(pick.nb), nk=int(pick.nk))
+    best = arx(u, y, dt_s=dt, **structure) if grid is None else _fit_from_grid(grid, u, y, dt=dt, **structure)
+    return ArxSelection(best=best, table=table, criterion=criterion, n_samples=int(n_eq)), grid
 
 
 # --------------------------------------------------------------------------- records

@@ -15,7 +15,7 @@ import pandas as pd
 from ..data import Record
 from ..errors import FitError
 from ..params import KneeParams, retuned_build
-from .arx import arx, arx_select, fit_percent, split_periods
+from .arx import _fit_from_grid, _select, arx, arx_select, fit_percent, split_periods
 from .frf import record_transient_periods
 from .sopdt import SopdtFit, fit_sopdt
 
@@ -73,8 +73,13 @@ def identify_sopdt(record: Record, *, band_hz=None, stiffness_nm_per_rad=None, s
     return Identification(kind="sopdt", fitted=(fit, phys), values=values)
 
 
-def identify_arx(record: Record) -> Identification:
-    """ARX with order and delay chosen by simulation fit on held-out periods (periodic records) or by AIC."""
+def identify_arx(record: Record, *, progress: bool = False) -> Identification:
+    """ARX with order and delay chosen by simulation fit on held-out periods (periodic records) or by AIC.
+
+    ``progress`` shows a progress bar on stderr over the factorisation and the validation runs.
+    """
+    from tqdm import tqdm
+
     u, y, dt = np.asarray(record.u), np.asarray(record.y), record.dt_s
     tp = record_transient_periods(record) if record.period_samples else 0
     if record.period_samples and record.n_periods - tp >= 3:
@@ -82,12 +87,18 @@ def identify_arx(record: Record) -> Identification:
         s = split_periods(record, estimation_periods=record.n_periods - tp - n_val, transient_periods=tp)
         # AIC ranks the whole grid cheaply (one factorisation); only its best few are
         # simulated on the held-out periods, which is what costs time
-        ranked = arx_select(s.u_est, s.y_est, dt_s=dt, criterion="aic", **ARX_GRID).table.dropna(subset=["aic"])
+        sel, grid = _select(s.u_est, s.y_est, dt_s=dt, criterion="aic", u_val=None, y_val=None, progress=progress,
+                            **ARX_GRID)
+        ranked = sel.table.dropna(subset=["aic"])
         short = pd.concat([ranked.nsmallest(ARX_SHORTLIST, "aic"), ranked.nsmallest(ARX_SHORTLIST, "bic")])
         short = short.drop_duplicates(subset=["na", "nb", "nk"])
         cands = []
-        for na, nb, nk in short[["na", "nb", "nk"]].itertuples(index=False):
-            cand = arx(s.u_est, s.y_est, na=int(na), nb=int(nb), nk=int(nk), dt_s=dt)
+        for na, nb, nk in tqdm(list(short[["na", "nb", "nk"]].itertuples(index=False)), desc="ARX validation",
+                               unit="model", leave=False, disable=not progress):
+            structure = dict(na=int(na), nb=int(nb), nk=int(nk))
+            # a long record's grid factor gives each candidate's own fit without another pass over the data
+            cand = (arx(s.u_est, s.y_est, dt_s=dt, **structure) if grid is None
+                    else _fit_from_grid(grid, s.u_est, s.y_est, dt=dt, **structure))
             cands.append((fit_percent(s.y_val, cand.simulate(s.u_val, fit_initial_to=s.y_val)), cand))
         # parsimony: band-limited data let many orders fit equally well; among those within
         # ARX_FIT_TOLERANCE points of the best, take the fewest parameters, then the smallest delay
@@ -98,7 +109,7 @@ def identify_arx(record: Record) -> Identification:
                      f"the simplest within {ARX_FIT_TOLERANCE:g} % of the best fit")
     else:
         start = max(int(0.1 * u.size), 1)
-        sel = arx_select(u[start:], y[start:], dt_s=dt, criterion="aic", **ARX_GRID)
+        sel = arx_select(u[start:], y[start:], dt_s=dt, criterion="aic", progress=progress, **ARX_GRID)
         s, criterion = None, "AIC"
         m = sel.best
     if s is not None:
@@ -151,24 +162,34 @@ def identify_physical(record: Record, *, stiffness: bool = True, input_gain_nm_p
 
 def identify_record(record: Record, *, model: str = "sopdt", band_hz=None, stiffness_nm_per_rad=None,
                     spring_n_per_m=None, input_gain_nm_per_a=None, no_stiffness: bool = False,
-                    params: KneeParams | None = None) -> Identification:
-    """Dispatch on ``model`` (``sopdt``, ``arx`` or ``physical``)."""
+                    params: KneeParams | None = None, progress: bool = False) -> Identification:
+    """Dispatch on ``model`` (``sopdt``, ``arx`` or ``physical``); ``progress``: a progress bar on stderr."""
     if model not in MODELS:
         raise ValueError(f"model must be one of {', '.join(MODELS)}, got {model!r}")
     if no_stiffness and model != "physical":
         raise FitError("--no-stiffness applies to the physical model only")
     if model == "sopdt":
-        return identify_sopdt(record, band_hz=band_hz, stiffness_nm_per_rad=stiffness_nm_per_rad,
-                              spring_n_per_m=spring_n_per_m, input_gain_nm_per_a=input_gain_nm_per_a, params=params)
+        with _stage("SOPDT fit", progress):
+            return identify_sopdt(record, band_hz=band_hz, stiffness_nm_per_rad=stiffness_nm_per_rad,
+                                  spring_n_per_m=spring_n_per_m, input_gain_nm_per_a=input_gain_nm_per_a,
+                                  params=params)
     if model == "arx":
         if band_hz is not None:
             raise FitError("--band applies to the sopdt model; ARX is fitted on the whole band of the record")
         if _knowns(stiffness_nm_per_rad, spring_n_per_m, input_gain_nm_per_a):
             raise FitError("--stiffness/--spring/--input-gain map a sopdt or physical model; ARX has no physical mapping")
-        return identify_arx(record)
+        return identify_arx(record, progress=progress)
     if band_hz is not None:
         raise FitError("--band applies to the sopdt model; the physical model uses a low-pass filter instead")
     if stiffness_nm_per_rad is not None or spring_n_per_m is not None:
         raise FitError("--stiffness/--spring fix the stiffness of the SOPDT mapping; the physical model estimates it "
                        "(use --no-stiffness to leave it out)")
-    return identify_physical(record, stiffness=not no_stiffness, input_gain_nm_per_a=input_gain_nm_per_a)
+    with _stage("inverse-dynamics fit", progress):
+        return identify_physical(record, stiffness=not no_stiffness, input_gain_nm_per_a=input_gain_nm_per_a)
+
+
+def _stage(name: str, progress: bool):
+    """A one-step progress bar naming a stage that reports no progress of its own."""
+    from tqdm import tqdm
+
+    return tqdm(total=1, desc=name, bar_format="{desc} ...", disable=not progress, leave=False)
