@@ -65,3 +65,16 @@ def test_only_keeps_the_other_sections_and_their_figures(capsys, tmp_path):
     assert (out / "throughput.png").is_file()  # still there for the kept section
     res = json.loads((out / "results.json").read_text())
     assert "scenario_steps_per_s" in res and "sopdt_fit_time_s_20s_record" in res
+
+
+def test_quick_big_record_benchmark_checks_answers_and_reports_time_and_peak(capsys, tmp_path):
+    out = tmp_path / "bench"
+    assert main(["bench", "--quick", "--only", "big_record", "--out", str(out), "--quiet"]) == 0
+    res = json.loads((out / "results.json").read_text())
+    assert res["big_record_rows"] == 100 * 2046  # above the rows where ARX regressions go blockwise
+    assert res["big_read_record_s"] > 0 and res["big_pandas_read_csv_s"] > 0
+    # both runs (sidecar: held-out periods; none: AIC) in fresh interpreters, each with its own peak
+    assert [r["record"] for r in res["big_identify_arx"]] == ["periodic (sidecar)", "no sidecar (AIC)"]
+    assert all(0 < r["cli_peak_mb"] < 1536 for r in res["big_identify_arx"])
+    assert res["big_identify_arx_target_met"] is None  # quick sizes do not judge the target
+    assert "pandas.read_csv" in (out / "report.md").read_text()

@@ -172,3 +172,51 @@ def test_committed_datasets_are_what_the_command_makes(tmp_path):
     make_dataset("all", tmp_path, seed=0)
     for f in sorted((REPO / "datasets").glob("*.csv")) + sorted((REPO / "datasets").glob("*.json")):
         assert (tmp_path / f.name).read_bytes() == f.read_bytes(), f.name
+
+
+# --------------------------------------------------------------------------- progress on long records
+
+
+class _Tty:
+    """A stderr that says it is a terminal."""
+
+    def __init__(self, stream):
+        self.stream = stream
+
+    def isatty(self):
+        return True
+
+    def write(self, text):
+        return self.stream.write(text)
+
+    def flush(self):
+        self.stream.flush()
+
+
+@pytest.mark.parametrize("command", ["identify", "retune"])
+def test_progress_only_on_a_terminal_for_long_records_and_never_with_quiet(monkeypatch, command):
+    from workbench.cli import LONG_RECORD_SAMPLES, _show_progress, build_parser
+
+    extra = ["--spring", "70600"] if command == "retune" else []
+    args = build_parser().parse_args([command, "r.csv", *extra])
+    quiet = build_parser().parse_args([command, "r.csv", *extra, "--quiet"])
+    long = LONG_RECORD_SAMPLES + 1
+    assert not _show_progress(args, long)  # pytest's stderr is not a terminal (a log, a pipe)
+    monkeypatch.setattr(sys, "stderr", _Tty(sys.stderr))
+    assert _show_progress(args, long)
+    assert not _show_progress(quiet, long)
+    assert not _show_progress(args, LONG_RECORD_SAMPLES)  # a short record needs no bar
+
+
+def test_identify_quiet_and_no_bar_when_stderr_is_not_a_terminal(capsys, tmp_path):
+    # a 300 000-sample record (above the bar's 200 000): nothing but the result on a non-terminal
+    t = np.arange(300_000) * 1e-3
+    rng = np.random.default_rng(0)
+    u = np.sign(rng.standard_normal(t.size))
+    y = np.convolve(u, [0.0, 0.3, 0.2, 0.1])[: t.size] + 1e-3 * rng.standard_normal(t.size)
+    path = tmp_path / "long.csv"
+    path.write_text("time,u,y\n" + "".join(f"{a!r},{b!r},{c!r}\n" for a, b, c in zip(t.tolist(), u.tolist(), y.tolist())))
+    for quiet in ([], ["--quiet"]):
+        assert main(["identify", str(path), "--model", "arx", *quiet]) == 0
+        out, err = capsys.readouterr()
+        assert err == "" and "ARX  na=" in out and "300000 samples" in out

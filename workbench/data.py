@@ -468,7 +468,7 @@ def _parse_column(name: str, values: np.ndarray, path: Path) -> np.ndarray:
 # "nan", "inf" or "True", non-ASCII text) is read as text, cell by cell, as before: pandas'
 # float parser accepts some tokens float() refuses (e.g. "True" as 1.0).
 _NUMERIC_BYTES = b"0123456789eE.+-, \t\r\n\""
-_SCAN_BYTES = 1 << 24
+_SCAN_BYTES = 1 << 20
 
 
 def _plain_numeric(path: Path) -> bool:

@@ -5,6 +5,7 @@ import numpy as np
 import pytest
 import scipy.signal
 
+import workbench.ident.arx as arx_module
 from workbench import synth
 from workbench.data import make_record
 from workbench.errors import DataError, FitError
@@ -348,3 +349,120 @@ def test_knee_prbs_record():
     assert sel.best.nk in (8, 9)
     bic_pick = sel.table.loc[sel.table.bic.idxmin()]
     assert bic_pick.nk == 8
+
+
+# --------------------------------------------------------------------------- long records
+
+
+def _knee_prbs():
+    from pathlib import Path
+
+    from workbench.data import read_record
+
+    return read_record(Path(__file__).resolve().parents[2] / "datasets" / "knee_prbs.csv")
+
+
+def _blocked(monkeypatch):
+    # every regression of the 12 276-sample record in blocks of 700 rows (the last one partial)
+    monkeypatch.setattr(arx_module, "_BLOCKED_ABOVE", 500)
+    monkeypatch.setattr(arx_module, "_BLOCK_ROWS", 700)
+    monkeypatch.setattr(arx_module, "_FREE_CUT_ABOVE", 500)
+
+
+def test_blocked_factorisation_matches_the_one_matrix_fit(monkeypatch):
+    # TSQR gives the R of the stacked matrix up to signs and round-off (Golub & Van Loan,
+    # Matrix Computations, 4th ed., sec. 5.2.4 and 5.6), so estimates agree to ~1e-13
+    rec = _knee_prbs()
+    u, y = np.asarray(rec.u), np.asarray(rec.y)
+    ref = arx(u, y, na=4, nb=3, nk=7, dt_s=rec.dt_s)
+    ref_sel = arx_select(u[1000:], y[1000:], dt_s=rec.dt_s, na=range(1, 5), nb=range(1, 4), nk=range(0, 10))
+    _blocked(monkeypatch)
+    m = arx(u, y, na=4, nb=3, nk=7, dt_s=rec.dt_s)
+    sel = arx_select(u[1000:], y[1000:], dt_s=rec.dt_s, na=range(1, 5), nb=range(1, 4), nk=range(0, 10))
+    assert m.n_samples == ref.n_samples
+    np.testing.assert_allclose(m.params, ref.params, rtol=1e-10, atol=0)
+    np.testing.assert_allclose(m.cov, ref.cov, rtol=1e-10, atol=1e-30)
+    assert m.noise_var == pytest.approx(ref.noise_var, rel=1e-10)
+    crit = ["loss", "aic", "bic", "fpe"]
+    np.testing.assert_allclose(sel.table[crit].to_numpy(), ref_sel.table[crit].to_numpy(), rtol=1e-10)
+    assert (sel.best.na, sel.best.nb, sel.best.nk) == (ref_sel.best.na, ref_sel.best.nb, ref_sel.best.nk)
+    np.testing.assert_allclose(sel.best.params, ref_sel.best.params, rtol=1e-10, atol=1e-22)
+
+
+def test_blocked_identification_matches_and_refits_candidates_from_the_grid(monkeypatch, capsys):
+    from workbench.ident.identify import identify_arx
+
+    rec = _knee_prbs()
+    u, y = np.asarray(rec.u), np.asarray(rec.y)
+    ref = identify_arx(rec).values
+    assert capsys.readouterr().err == ""  # no progress bar unless asked
+    _blocked(monkeypatch)
+    got = identify_arx(rec, progress=True).values
+    err = capsys.readouterr().err
+    assert "ARX regression" in err and "ARX validation" in err
+    assert (got["na"], got["nb"], got["nk"]) == (ref["na"], ref["nb"], ref["nk"])
+    np.testing.assert_allclose(got["a"], ref["a"], rtol=1e-10)
+    np.testing.assert_allclose(got["b"], ref["b"], rtol=1e-10)
+    assert got["fit_percent"] == pytest.approx(ref["fit_percent"], abs=1e-9)
+    # a candidate from the grid's factor (its columns plus the rows before the grid's common
+    # start) is arx() on its own rows
+    _, grid = arx_module._select(u, y, dt_s=rec.dt_s, na=range(1, 7), nb=range(1, 7), nk=range(0, 21),
+                                 criterion="aic", u_val=None, y_val=None, progress=False)
+    for na, nb, nk in [(6, 4, 9), (2, 1, 0), (1, 6, 20)]:
+        a = arx_module._fit_from_grid(grid, u, y, na=na, nb=nb, nk=nk, dt=rec.dt_s)
+        b = arx(u, y, na=na, nb=nb, nk=nk, dt_s=rec.dt_s)
+        assert a.n_samples == b.n_samples
+        np.testing.assert_allclose(a.params, b.params, rtol=1e-9, atol=1e-22)
+        np.testing.assert_allclose(a.std, b.std, rtol=1e-9)
+
+
+def test_blocked_rank_deficiency_is_the_same_error(monkeypatch):
+    u = np.tile([1.0, -1.0], 400)  # period 2: u[k] = u[k-2], so nb = 3 is collinear
+    y = scipy.signal.lfilter([0.5], [1.0, -0.5], u)
+    with pytest.raises(FitError) as ref:
+        arx(u, y, na=1, nb=3, nk=0, dt_s=DT)
+    _blocked(monkeypatch)
+    with pytest.raises(FitError) as got:
+        arx(u, y, na=1, nb=3, nk=0, dt_s=DT)
+    assert str(got.value) == str(ref.value) and "rank-deficient" in str(got.value)
+
+
+def test_long_selection_never_forms_the_full_regression_matrix():
+    # 300 000 samples and the identify grid: the regression matrix alone is 300 000 x 32
+    # float64 = 77 MB (the one-matrix QR held it, its scaled copy and Q at once). In blocks
+    # the traced peak is the data and a few blocks.
+    import tracemalloc
+
+    a, b, nk = SYSTEMS["2-2-3"]
+    u, y, _ = simulate_arx(a, b, nk, 300_000, noise_std=0.1, seed=3)
+    tracemalloc.start()
+    try:
+        sel = arx_select(u, y, dt_s=DT, na=range(1, 7), nb=range(1, 7), nk=range(0, 21), criterion="bic")
+        _, peak = tracemalloc.get_traced_memory()
+    finally:
+        tracemalloc.stop()
+    assert peak < 25e6, f"peak {peak / 1e6:.0f} MB"
+    assert (sel.best.na, sel.best.nb, sel.best.nk) == (2, 2, 3)
+    np.testing.assert_allclose(sel.best.a, a, atol=5e-3)
+
+
+def test_free_response_is_cut_before_subnormals():
+    # the knee's slowest ARX poles (|p| = 0.96) reach 1e-308 after ~18 000 samples, and the
+    # recursion then stays subnormal (each multiply ~100x slower); the cut response equals
+    # the full one wherever it is kept, and the simulation equals the full computation
+    rec = _knee_prbs()
+    m = arx(rec.u, rec.y, na=6, nb=4, nk=9, dt_s=rec.dt_s)
+    n = 60_000
+    n_state = max(m.a.size, m.b_delayed.size) - 1
+    full = scipy.signal.lfilter(m.b_delayed, m.a, np.zeros((n_state, n)), axis=-1, zi=np.eye(n_state))[0].T
+    cut = arx_module._decaying_free_response(m.b_delayed, m.a, n_state, n)
+    assert cut.shape[0] < 30_000
+    np.testing.assert_allclose(cut, full[: cut.shape[0]], rtol=1e-12, atol=1e-300)
+    assert np.all((cut == 0) | (np.abs(cut) >= np.finfo(float).tiny))  # no subnormal computed
+    assert np.max(np.abs(full[cut.shape[0]:])) < 1e-190
+    u = np.tile(np.asarray(rec.u), 5)[:n]
+    y = np.tile(np.asarray(rec.y), 5)[:n]
+    forced = scipy.signal.lfilter(m.b_delayed, m.a, u)
+    zi = np.linalg.lstsq(full, y - forced, rcond=None)[0]
+    np.testing.assert_allclose(m.simulate(u, fit_initial_to=y), forced + full @ zi, rtol=1e-9, atol=1e-12)
+

@@ -349,7 +349,7 @@ def _simulate_fitted_state(b: np.ndarray, a: np.ndarray, u: np.ndarray, y: np.nd
         forced = scipy.signal.lfilter(b, a, u)
         if n_state == 0:
             return forced
-        if u.size > _BLOCKED_ABOVE:
+        if u.size > _FREE_CUT_ABOVE:
             free = _decaying_free_response(b, a, n_state, u.size)
         else:
             # One lfilter call: row i is the free response from the unit state e_i.
@@ -368,6 +368,10 @@ def _simulate_fitted_state(b: np.ndarray, a: np.ndarray, u: np.ndarray, y: np.nd
 #: into subnormal numbers (below 1e-308), each costing about a hundred normal multiplies
 #: (a filter's recursion can stay subnormal forever instead of reaching zero).
 _FREE_DECAY = 1e-200
+#: Samples above which the free response is cut: the subnormal tail starts after about
+#: 20 000 samples for the knee's slowest poles (radius 0.96); below this size (every
+#: built-in record) the one-call path and its exact results are kept.
+_FREE_CUT_ABOVE = 1 << 15
 #: Samples per chunk: the most that can overshoot into subnormals (pole radius 0.5 falls
 #: 108 decades, 1e-200 to 1e-308, in 360 samples; 0.96 in 6300).
 _FREE_CHUNK = 2048
