@@ -466,3 +466,16 @@ def test_free_response_is_cut_before_subnormals():
     zi = np.linalg.lstsq(full, y - forced, rcond=None)[0]
     np.testing.assert_allclose(m.simulate(u, fit_initial_to=y), forced + full @ zi, rtol=1e-9, atol=1e-12)
 
+
+
+def test_long_residual_tests_sum_only_the_needed_lags(monkeypatch):
+    # direct sums at the 4M + 2 lags used equal the full correlation (scipy.signal.correlate)
+    rec = _knee_prbs()
+    m = arx(rec.u, rec.y, na=6, nb=4, nk=9, dt_s=rec.dt_s)
+    ref = residual_tests(m, rec.u, rec.y)
+    monkeypatch.setattr(arx_module, "_BLOCKED_ABOVE", 500)
+    got = residual_tests(m, rec.u, rec.y)
+    for field in ("autocorr", "crosscorr"):
+        np.testing.assert_allclose(getattr(got, field), getattr(ref, field), rtol=1e-9, atol=1e-12)
+    assert got.whiteness_p == pytest.approx(ref.whiteness_p, rel=1e-6, abs=1e-300)
+    assert got.independence_p == pytest.approx(ref.independence_p, rel=1e-6, abs=1e-300)

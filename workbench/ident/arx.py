@@ -504,6 +504,12 @@ def fit_percent(y, y_hat) -> float:
 # --------------------------------------------------------------------------- residuals
 
 
+def _correlation_lags(x: np.ndarray, z: np.ndarray, lags) -> np.ndarray:
+    """``sum_k x[k + lag] z[k]`` for each lag: ``scipy.signal.correlate(x, z)`` at those lags only."""
+    n = x.size
+    return np.array([x[lag:] @ z[: n - lag] if lag >= 0 else x[: n + lag] @ z[-lag:] for lag in lags])
+
+
 @dataclass(frozen=True, eq=False)
 class ResidualTests:
     """Whiteness and input-independence of the one-step prediction errors.
@@ -581,10 +587,17 @@ def residual_tests(model: ArxModel, u, y, *, max_lag: int = 25) -> ResidualTests
     ee, vv = float(e @ e), float(v @ v)
     if ee == 0 or vv == 0:
         raise FitError("residuals or input are identically constant: correlations undefined")
-    mid = n - 1  # index of lag 0 in a 'full' correlation
-    r_e = scipy.signal.correlate(e, e, mode="full")[mid + 1 : mid + m + 1] / ee
-    r_eu = scipy.signal.correlate(e, v, mode="full")[mid - m : mid + m + 1] / math.sqrt(ee * vv)
-    r_u = scipy.signal.correlate(v, v, mode="full")[mid : mid + 2 * m + 1] / vv
+    if n > _BLOCKED_ABOVE:
+        # only 4M + 2 lags are needed: direct sums, O(N M), instead of the full FFT correlation
+        # (O(N log N) time and several N-point complex arrays of memory)
+        r_e = _correlation_lags(e, e, range(1, m + 1)) / ee
+        r_eu = _correlation_lags(e, v, range(-m, m + 1)) / math.sqrt(ee * vv)
+        r_u = _correlation_lags(v, v, range(0, 2 * m + 1)) / vv
+    else:
+        mid = n - 1  # index of lag 0 in a 'full' correlation
+        r_e = scipy.signal.correlate(e, e, mode="full")[mid + 1 : mid + m + 1] / ee
+        r_eu = scipy.signal.correlate(e, v, mode="full")[mid - m : mid + m + 1] / math.sqrt(ee * vv)
+        r_u = scipy.signal.correlate(v, v, mode="full")[mid : mid + 2 * m + 1] / vv
 
     q_lb = n * (n + 2) * float(np.sum(r_e**2 / (n - np.arange(1, m + 1))))
     p_white = float(scipy.stats.chi2.sf(q_lb, m))
