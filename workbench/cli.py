@@ -169,8 +169,9 @@ def _one_blas_thread(func):
     """Run ``func(args)`` with one BLAS thread unless the user set one (before numpy loads, as ``sweep``).
 
     Identification's linear algebra is tall-skinny QR in cache-sized blocks and small solves,
-    which BLAS threads only slow down: on the 2-core test machine under load, 2.3 M x 33 took
-    1.3 s with one thread and 5-100 s with two.
+    which BLAS threads only slow down: on the 2-core test machine, ``identify --model arx`` of
+    a 2.6 M-sample record took 2.7 s with one thread and 5.7 s with two (idle), and a
+    2.3 M x 33 QR 1.3 s against 5-100 s with two threads under load.
     """
     import functools
     import os
