@@ -267,7 +267,7 @@ def _summary_lines(ident) -> list[str]:
     return lines
 
 
-#: Records longer than this (samples) get a progress bar on ``identify`` and ``retune``.
+#: Records longer than this (samples) get a progress bar on ``identify``, ``retune`` and ``track``.
 LONG_RECORD_SAMPLES = 200_000
 
 
@@ -379,23 +379,9 @@ def _count_arg(text: str) -> int:
     return v
 
 
+@_one_blas_thread  # the sweep's batched products are tiny: BLAS threads only cost (about 10 % locally)
 def _cmd_sweep(args) -> int:
-    import os
-
-    # before numpy loads: the sweep's batched products are tiny and BLAS threads only cost (about
-    # 10 % locally); a setting of the user's wins, and the environment is put back afterwards
-    names = ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS")
-    saved = {n: os.environ.get(n) for n in names}
-    for n in names:
-        os.environ.setdefault(n, "1")
-    try:
-        return _sweep(args)
-    finally:
-        for n, v in saved.items():
-            if v is None:
-                os.environ.pop(n, None)
-            else:
-                os.environ[n] = v
+    return _sweep(args)
 
 
 def _sweep(args) -> int:
@@ -443,7 +429,7 @@ def _cmd_track(args) -> int:
     from .data import read_any
     from .errors import FitError
     from .files import atomic_write_all, json_bytes
-    from .online.track import LONG_RECORD_SAMPLES, track
+    from .online.track import track
 
     if args.forgetting is not None and not (math.isfinite(args.forgetting) and 0 < args.forgetting < 1):
         raise WorkbenchError(f"--forgetting must lie in (0, 1), got {args.forgetting:g}")
@@ -455,7 +441,7 @@ def _cmd_track(args) -> int:
     _check_outputs(args, ("--csv", args.csv), ("--json", args.json))  # before the run: a refusal costs nothing
     rec = read_any(args.data, input=args.input, output=args.output)
     _record_warnings(rec, args)
-    progress = not args.quiet and rec.n_samples > LONG_RECORD_SAMPLES and sys.stderr.isatty()
+    progress = _show_progress(args, rec.n_samples)
     tr = track(rec, model=args.model, forgetting=args.forgetting, stiffness_nm_per_rad=args.stiffness,
                spring_n_per_m=args.spring, input_gain_nm_per_a=args.input_gain, no_stiffness=args.no_stiffness,
                input_delay_s=args.delay, progress=progress)

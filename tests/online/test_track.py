@@ -227,20 +227,20 @@ def test_cli_track_delay_refused_for_sopdt_and_reported_for_physical(capsys, tmp
 def test_progress_bar_on_long_records_only_on_a_terminal_and_not_with_quiet(capsys, tmp_path, monkeypatch):
     import sys
 
-    import workbench.online.track as online_track
+    import workbench.cli as cli
 
     rec = linear_record(2)
     tr = run_online(OnlineSopdt(dt_s=DT), rec.u, rec.y, dt_s=DT, progress=True)
     assert "sample" in capsys.readouterr().err and len(tr.estimates) == 200
     path = tmp_path / "rec.csv"
     write_record(path, rec)
-    monkeypatch.setattr(online_track, "LONG_RECORD_SAMPLES", 1000)  # this record counts as long
+    monkeypatch.setattr(cli, "LONG_RECORD_SAMPLES", 1000)  # this record counts as long
     for tty, argv, bar in ((True, [], True), (True, ["--quiet"], False), (False, [], False)):
         monkeypatch.setattr(sys.stderr, "isatty", lambda tty=tty: tty)
         code = main(["track", str(path), *argv])
         _, err = capsys.readouterr()
         assert code == 0 and (("track:" in err and "sample" in err) == bar), (tty, argv, err)
-    monkeypatch.setattr(online_track, "LONG_RECORD_SAMPLES", 200_000)
+    monkeypatch.setattr(cli, "LONG_RECORD_SAMPLES", 200_000)
     monkeypatch.setattr(sys.stderr, "isatty", lambda: True)
     assert main(["track", str(path)]) == 0 and capsys.readouterr().err == ""  # a short record: no bar
 

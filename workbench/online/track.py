@@ -65,8 +65,6 @@ MODELS = ("sopdt", "physical")
 DELAY_SOURCES = ("given", "sidecar", "estimated")
 #: Samples between updates of the progress bar (the loop's per-sample cost stays as it is).
 PROGRESS_EVERY = 4096
-#: Records longer than this (samples) get a progress bar from ``workbench track``.
-LONG_RECORD_SAMPLES = 200_000
 #: Rows per second of the estimate table when not given (the issue asks for >= 100).
 ROWS_PER_S = 100.0
 
