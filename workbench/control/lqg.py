@@ -15,10 +15,16 @@ runs; the 7 ms delay is handled explicitly with ``delay_compensation``:
 
 * ``"none"``: the estimator is fed the current command, as if there were no delay
   (what a delay-unaware implementation does);
-* ``"aligned"`` (default): it is fed the command that is acting on the plant now,
-  u[k − m], from a buffer, so estimate and plant agree;
-* ``"predict"``: aligned, and the state is predicted m samples ahead with the
+* ``"aligned"``: it is fed the command that is acting on the plant now,
+  u[k − m], from a buffer, so estimate and plant agree (unstable with the report's design
+  and its 7 ms delay: the high-gain LQR then closes around the delay);
+* ``"predict"`` (default): aligned, and the state is predicted m samples ahead with the
   buffered commands before the feedback (a Smith-predictor-like compensation).
+
+The estimator stays the report's continuous design, discretised with y held: it is the
+report's LQG, reproduced. It is not the exact discrete observer of the sampled plant (on
+an exact noise-free plant its predicted state misses x[k+7] by about 1-2 %); the exact
+discrete Kalman filter is :mod:`.lqg_kf` (``lqg_kf``).
 
 The estimator is always fed the *limited* command (the torque the drive can give),
 so a saturated actuator does not wind the estimate up; on the reference path the
@@ -137,7 +143,7 @@ class LqgController:
 
     def __init__(self, design: LqgDesign, *, dt_s: float, delay_s: float, torque_per_amp_nm: float,
                  torque_limit_nm: float = np.inf,
-                 delay_compensation: Literal["none", "aligned", "predict"] = "aligned",
+                 delay_compensation: Literal["none", "aligned", "predict"] = "predict",
                  reference_rate_limit_m_per_s: float = np.inf, plant_outputs: tuple[str, ...] = ("lvdt", "encoder")):
         if delay_compensation not in ("none", "aligned", "predict"):
             raise ValueError(f"delay_compensation must be 'none', 'aligned' or 'predict', got {delay_compensation!r}")

@@ -1,0 +1,187 @@
+"""``lqg_kf``: the report's LQR with an exact discrete Kalman filter and a delay predictor.
+
+The report's LQG (:mod:`.lqg`) weights its estimator with Rn = 1e-3 m², a billion times the
+LVDT's real noise variance: the filter all but ignores the sensor and the "LQG" runs as a
+model-based feedforward. ``lqg_kf`` keeps the report's regulator (K and Kdc from the same
+continuous LQR) and replaces the estimator by the steady-state Kalman filter of the exact
+1 kHz model, so that the fixed baseline uses what the sensor can tell.
+
+Model (ZOH of the 2nd-order design model at ``dt_s``, whole-sample delay m = round(delay/dt))::
+
+    x[k+1] = Φ x[k] + Γ (u[k−m] + w[k]),    y[k] = C x[k] + v[k]
+
+* ``v``: the LVDT's noise, variance R = σ_lvdt² + q²/12 (its rms noise and its quantisation
+  step q, both from the design parameters): the sensor's actual noise, not a tuning value.
+* ``w``: a white torque held over each sample, std ``process_torque_nm``, so
+  Q_d = σ_w² Γ Γᵀ: what the linear model leaves out acts as a torque at the motor (the
+  Coulomb friction and stiction, 0.025/0.032 N·m on the retuned knee, that the 2nd-order
+  model lumps into viscous damping; the cable mode; a load). σ_w sets how far the filter
+  trusts the LVDT over the model, so it sets the loop's real feedback, and that is bounded by
+  robustness, not by accuracy: on the nominal knee a larger σ_w tracks better (0.28 mm RMS at
+  1e-3 N·m, 0.25 mm at 0.1), but a fixed loop must survive the plants it meets, and the most
+  demanding one of the study, the free knee with a 0.05 kg·m² shin load (22 kg reflected to
+  the cable), becomes unstable from σ_w ≈ 3e-3 N·m (measured: 2e-3 stable, 3e-3 limit-cycles
+  at the torque limit). Default σ_w = 1e-3 N·m, a factor 3 below that border; the loop then
+  also stays stable, with bounded torque, for springs 35–120 kN/m, friction × 0.3–8, delays
+  4–14 ms and LVDT noise up to 20 µm (``tests/adaptive/test_registry_extremes.py``). The
+  observer poles are then at −82 ± 93j rad/s (|z| = 0.92); the report's filter's sit on the
+  plant's own poles (−33 ± 55j rad/s): this filter corrects from the sensor, the report's
+  does not.
+
+Filter (steady state of the DARE, "current" form, Franklin, Powell & Workman, *Digital
+Control*, sec. 8.3)::
+
+    x̂⁻[k] = Φ x̂[k−1] + Γ u[k−1−m]                  (time update with the torque that acted)
+    x̂[k]  = x̂⁻[k] + L (y[k] − C x̂⁻[k]),  L = P Cᵀ (C P Cᵀ + R)⁻¹
+
+and the delay is predicted with the commands already sent but not yet acting::
+
+    x_p[k] = Φ^m x̂[k] + Σ_{i=0}^{m−1} Φ^{m−1−i} Γ u[k−m+i]      (= x[k+m] on an exact plant)
+    u[k]   = −K x_p[k] + Kdc r_f[k]
+
+On an exact, noise-free plant started at rest, x̂[k] = x[k] and x_p[k] = x[k+m] to rounding
+(tested). For m = 0 the predictor is the identity and the command acts in the same sample.
+The filter is always fed the *limited* torque, as in :class:`.lqg.LqgController`.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+import scipy.linalg
+
+from ..params import KneeParams, ReducedParams, reduce
+from .lqg import REPORT_WEIGHTS, LqgDesign, _zoh, lqg_design
+
+__all__ = ["KalmanDesign", "kalman_design", "KalmanLqgController", "lqg_kf", "DEFAULT_PROCESS_TORQUE_NM"]
+
+#: Std of the unmodelled torque per sample (N·m); see the module docstring for why.
+DEFAULT_PROCESS_TORQUE_NM = 1e-3
+
+
+@dataclass(frozen=True)
+class KalmanDesign:
+    """The discrete model and steady-state Kalman gain of ``lqg_kf``.
+
+    ``phi``, ``gam`` (n, 1), ``c`` (1, n): ZOH model at ``dt_s``; ``m``: whole-sample delay;
+    ``L`` (n, 1): current-form gain; ``P``: a-priori error covariance; ``r_m2``: LVDT noise
+    variance (m²); ``q_torque_nm``: process-noise std (N·m); ``regulator``: the LQR design
+    (K, Kdc) from the continuous report weights.
+    """
+
+    phi: np.ndarray
+    gam: np.ndarray
+    c: np.ndarray
+    m: int
+    L: np.ndarray
+    P: np.ndarray
+    r_m2: float
+    q_torque_nm: float
+    dt_s: float
+    regulator: LqgDesign
+
+    @property
+    def observer_poles(self) -> np.ndarray:
+        """Eigenvalues of the error dynamics (I − L C) Φ (z-plane)."""
+        n = self.phi.shape[0]
+        return np.linalg.eigvals((np.eye(n) - self.L @ self.c) @ self.phi)
+
+
+def _lvdt_variance(p: KneeParams) -> float:
+    return float(p.lvdt_noise_m**2 + p.lvdt_resolution_m**2 / 12)
+
+
+def kalman_design(params: KneeParams, *, dt_s: float = 1e-3, delay_s: float | None = None,
+                  process_torque_nm: float = DEFAULT_PROCESS_TORQUE_NM,
+                  reduced: ReducedParams | None = None) -> KalmanDesign:
+    """The discrete Kalman filter on the ZOH design model, the report's LQR on top.
+
+    ``params`` gives the LVDT noise (and the model unless ``reduced`` is given: the
+    self-tuning LQG passes its re-identified model); ``delay_s`` defaults to the model's.
+    """
+    if not process_torque_nm > 0:
+        raise ValueError(f"process_torque_nm must be > 0, got {process_torque_nm!r}")
+    red = reduce(params) if reduced is None else reduced
+    reg = lqg_design(red, **REPORT_WEIGHTS)
+    a, b, c = reg.a, reg.b, reg.c[:1]
+    phi, gam = _zoh(a, b, dt_s)
+    delay = red.delay_s if delay_s is None else delay_s
+    if not (np.isfinite(delay) and delay >= 0):
+        raise ValueError(f"delay_s must be finite and >= 0, got {delay!r}")
+    m = int(round(delay / dt_s))
+    r = max(_lvdt_variance(params), 1e-30)
+    qd = process_torque_nm**2 * gam @ gam.T
+    # filtering DARE: the dual of the control DARE (Φᵀ, Cᵀ)
+    p = scipy.linalg.solve_discrete_are(phi.T, c.T, qd, np.array([[r]]))
+    l = p @ c.T / (c @ p @ c.T + r)
+    return KalmanDesign(phi=phi, gam=gam, c=c, m=m, L=l, P=p, r_m2=r, q_torque_nm=float(process_torque_nm),
+                        dt_s=float(dt_s), regulator=reg)
+
+
+class KalmanLqgController:
+    """``lqg_kf`` running at the design's ``dt_s`` (batched, one sample per ``step``); output current (A).
+
+    ``y`` column 0 must be the LVDT. State kept between samples: ``x_hat`` (N, n) the filtered
+    estimate of the state now, ``buf`` (N, m+1) the last m+1 limited torques (oldest first),
+    ``r_f`` the rate-limited reference.
+    """
+
+    def __init__(self, design: KalmanDesign, *, torque_per_amp_nm: float, torque_limit_nm: float = np.inf,
+                 reference_rate_limit_m_per_s: float = np.inf):
+        self.kd = design
+        self.design = design.regulator
+        self.dt_s = design.dt_s
+        self.m = design.m
+        self.gain = float(torque_per_amp_nm)
+        self.limit = float(torque_limit_nm)
+        self.rate = float(reference_rate_limit_m_per_s) * self.dt_s
+        phi, gam, m = design.phi, design.gam[:, 0], design.m
+        self.phi_m = np.linalg.matrix_power(phi, m)
+        # weights of u[k−m+i], i = 0..m−1, in x[k+m]
+        self.pred_w = (np.stack([np.linalg.matrix_power(phi, m - 1 - i) @ gam for i in range(m)], axis=1)
+                       if m else np.zeros((phi.shape[0], 0)))
+        self.K = design.regulator.K
+        self.Kdc = design.regulator.Kdc
+
+    def reset(self, n_scenarios: int) -> None:
+        self.x_hat = np.zeros((n_scenarios, self.kd.phi.shape[0]))
+        self.buf = np.zeros((n_scenarios, self.m + 1))
+        self.r_f = np.zeros(n_scenarios)
+
+    def estimate(self, y_lvdt: np.ndarray) -> np.ndarray:
+        """Advance the filter to this sample with the LVDT reading ``y_lvdt`` (N,); returns x̂[k]."""
+        kd = self.kd
+        x_prior = self.x_hat @ kd.phi.T + self.buf[:, :1] * kd.gam[:, 0]
+        innov = y_lvdt - x_prior @ kd.c[0]
+        self.x_hat = x_prior + innov[:, None] * kd.L[:, 0]
+        return self.x_hat
+
+    def predict(self) -> np.ndarray:
+        """x_p = the state m samples ahead, from x̂[k] and the commands still in flight (N, n)."""
+        return self.x_hat @ self.phi_m.T + self.buf[:, 1:] @ self.pred_w.T
+
+    def reference(self, r: np.ndarray) -> np.ndarray:
+        if np.isfinite(self.rate):
+            self.r_f = self.r_f + np.clip(r - self.r_f, -self.rate, self.rate)
+        else:
+            self.r_f = np.asarray(r, dtype=float).copy()
+        return self.r_f
+
+    def push(self, tau_applied: np.ndarray) -> None:
+        """Record the (limited) torque sent this sample."""
+        self.buf = np.concatenate([self.buf[:, 1:], np.asarray(tau_applied, dtype=float)[:, None]], axis=1)
+
+    def step(self, r: np.ndarray, y: np.ndarray) -> np.ndarray:
+        r_f = self.reference(r)
+        self.estimate(np.asarray(y, dtype=float)[:, 0])
+        tau = np.clip(-(self.predict() @ self.K.T)[:, 0] + self.Kdc * r_f, -self.limit, self.limit)
+        self.push(tau)
+        return tau / self.gain
+
+
+def lqg_kf(params: KneeParams, *, dt_s: float = 1e-3, process_torque_nm: float = DEFAULT_PROCESS_TORQUE_NM,
+           reduced: ReducedParams | None = None) -> KalmanLqgController:
+    """The ``lqg_kf`` baseline designed on ``params`` (its torque limit and current gain)."""
+    kd = kalman_design(params, dt_s=dt_s, process_torque_nm=process_torque_nm, reduced=reduced)
+    return KalmanLqgController(kd, torque_per_amp_nm=params.torque_per_amp_nm, torque_limit_nm=params.torque_limit_nm)
