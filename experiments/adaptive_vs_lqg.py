@@ -1,225 +1,222 @@
-"""When does adapting beat the fixed LQG, and at what cost in gentleness and safety?"""
+"""When does adapting beat the fixed LQG, and at what cost in gentleness and safety?
+
+The computation is :mod:`workbench.adaptive.study` (protocol, runs, statistics); this script
+composes it, makes the tables and figures, and writes prose in which every stated result is
+computed from the numbers. ``WORKBENCH_STUDY_WORKERS`` sets the worker processes (default 2).
+"""
+
+import os
 
 import numpy as np
 
-from workbench.adaptive.mrac import KneeMrac
-from workbench.adaptive.scenarios import CONTROLLER_NAMES, SCENARIOS, make_controller, scenario
-from workbench.adaptive.self_tuning import SelfTuningLqg
-from workbench.adaptive.supervisor import Supervisor
-from workbench.control.robustness import sine_reference, tracking_metrics
+from workbench.adaptive.scenarios import SCENARIOS, scenario
+from workbench.adaptive.study import ADAPTIVE, FIXED, StudyConfig, named_plants, run_group, run_study
 from workbench.experiments import main
+from workbench.params import reduce
 from workbench.report import figure
-from workbench.signals import smooth_step
-from workbench.sim import knee_plant, simulate
 
-TITLE = "Adaptive (MIT and Lyapunov MRAS, self-tuning) against the fixed LQG on changed plants"
+TITLE = "Adaptive (MIT and Lyapunov MRAS, self-tuning) against fixed LQGs and PID: a tuned-apart, paired study"
 
-DURATION_S = 8.0
-WINDOW_S = 2.0
-COLORS = {"open_loop": "#8c564b", "pid": "#9467bd", "lqg": "#1f77b4", "lqg_mit": "#d62728", "lqg_lyapunov": "#2ca02c",
+COLORS = {"pid": "#9467bd", "lqg": "#1f77b4", "lqg_kf": "#17becf", "lqg_mit": "#d62728", "lqg_lyapunov": "#2ca02c",
           "self_tuning_lqg": "#ff7f0e"}
-GAMMAS = {"lqg_mit": [0.03, 0.1, 0.3, 1.0, 3.0, 10.0, 30.0, 100.0],
-          "lqg_lyapunov": [(1e4, 0.0), (1e5, 0.0), (3e5, 0.0), (1e6, 0.0), (3e6, 0.0), (1e7, 0.0)]}
+MARKERS = {"pid": "v", "lqg": "s", "lqg_kf": "D", "lqg_mit": "o", "lqg_lyapunov": "^", "self_tuning_lqg": "P"}
 
 
-def _settling_s(history: np.ndarray, dt_s: float = 1e-3, band: float = 0.05) -> float:
-    """Time after which the adapted input gain stays within ±5 % of its final value."""
-    if history.size == 0:
-        return float("nan")
-    k = history[:, 0, 0]
-    outside = np.nonzero(np.abs(k - k[-1]) > band * max(abs(k[-1]), 1e-9))[0]
-    return float((outside[-1] + 1) * dt_s) if outside.size else 0.0
+def _ci(c, key):
+    lo, hi = getattr(c, key)
+    return f"[{lo:.3g}, {hi:.3g}]"
 
 
-def run_pair(scen: str, ctrl: str, *, ref: np.ndarray, seed: int, gamma=None):
-    plant_p, design_p = scenario(scen)
-    c = make_controller(ctrl, design_p, gamma=gamma)
-    primary = c.primary if isinstance(c, Supervisor) else None
-    if primary is not None and hasattr(primary, "record"):
-        primary.record = True
-    res = simulate(knee_plant(plant_p), c, ref, seed=seed)
-    m = tracking_metrics(res, window_s=WINDOW_S)
-    tau = res.torque_nm[0]
-    is_mrac = isinstance(primary, KneeMrac)
-    hist = primary.history() if is_mrac else np.zeros((0, 1, 1))
-    row = {
-        "scenario": scen, "controller": ctrl, "rms_error_m": float(m.rms_error_m[0]),
-        "peak_torque_nm": float(np.max(np.abs(tau))),
-        "torque_rate_rms_nm_per_s": float(m.torque_rate_rms_nm_per_s[0]),
-        "torque_total_variation_nm_per_s": float(np.sum(np.abs(np.diff(tau[-int(WINDOW_S / 1e-3):]))) / WINDOW_S),
-        "stable": bool(m.stable[0]), "amplitude_ratio": float(m.amplitude_ratio[0]),
-        "interventions": int(c.interventions[0]) if isinstance(c, Supervisor) else 0,
-        "fell_back": bool(c.fallen[0]) if isinstance(c, Supervisor) else False,
-        "gain_settling_s": _settling_s(hist) if hist.size else None,
-        "final_input_gain": float(hist[-1, 0, 0]) if hist.size else None,
-        "retunes": len(primary.retunes) if isinstance(primary, SelfTuningLqg) else None,
-    }
-    return row, res, hist
+def _fmt_h(h):
+    if h is None:
+        return "module defaults"
+    g = h["gamma"]
+    g = f"({g[0]:g}, {g[1]:g})" if isinstance(g, (tuple, list)) else f"{g:g}"
+    return f"γ = {g}, σ = {h['sigma']:g} 1/s"
 
 
 def build(report, *, seed):
-    ref = sine_reference(duration_s=DURATION_S)
-    t = np.arange(ref.size) * 1e-3
-    rows, keep = [], {}
-    for scen in SCENARIOS:
-        for ctrl in CONTROLLER_NAMES:
-            row, res, hist = run_pair(scen, ctrl, ref=ref, seed=seed)
-            rows.append(row)
-            keep[(scen, ctrl)] = (res, hist)
+    workers = int(os.environ.get("WORKBENCH_STUDY_WORKERS", "2"))
+    cfg = StudyConfig(workers=workers)
+    res = run_study(cfg)
+    scen_all = [*cfg.scenarios, "population"]
 
+    # --- protocol ----------------------------------------------------------------------------
     report.text(f"""
-Each pair runs the nonlinear knee (4th-order plant, Coulomb friction with stiction, delay,
-sensor noise) for {DURATION_S:g} s on the report's 1 mm 4 Hz sine; errors and torque rates are over the last
-{WINDOW_S:g} s, peak torque over the whole run (adaptation transients included). Controllers are designed
-from the *design* parameters of each scenario, never from the true plant. The adaptive layers
-and the self-tuning LQG run under the supervisor (torque ≤ 8 N·m, rate ≤ 200 N·m/s, sensor
-checks, fallback to the fixed LQG), whose interventions are counted.
+**Protocol.** Hyperparameters were chosen on tuning runs only: the {len(cfg.scenarios)} named scenarios on
+tuning seeds {', '.join(map(str, cfg.tuning_seeds))} and {cfg.n_tuning_population} plants drawn from the sweep's space
+(draw seed {cfg.tuning_population_seed}); the score is the mean over those runs of log(RMS error / `lqg_kf`'s RMS
+error on the same run). Evaluation: each named scenario on {len(cfg.evaluation_seeds)} evaluation seeds
+({cfg.evaluation_seeds[0]}–{cfg.evaluation_seeds[-1]}, disjoint from the tuning seeds), each seed drawing the noise and the plant
+(friction, damping and spring scattered log-uniformly by up to ×{1 + cfg.plant_spread:g}), {cfg.duration_s:g} s each,
+judged on the last {cfg.window_s:g} s; and {cfg.n_population} held-out plants from the sweep's space (draw seed
+{cfg.population_seed}), {cfg.population_duration_s:g} s each, judged on the last {cfg.population_window_s:g} s. The nonlinear
+4th-order knee (Coulomb friction with stiction, delay, sensor noise), 1 kHz, the report's 1 mm 4 Hz sine;
+controllers designed from the scenario's design parameters only; the adaptive ones under the supervisor
+(torque ≤ 8 N·m, rate ≤ 200 N·m/s, fallback to `lqg_kf`). Intervals are 95 % Student-t intervals of the
+mean; paired differences are over the same seeds and plants (controller minus baseline: negative is better).
+
+Controllers: `lqg` (the report's LQG, delay predicted), `lqg_kf` (the same LQR with an exact discrete Kalman
+filter on the LVDT's real noise, the delay predicted; see `workbench/control/lqg_kf.py` for its process noise),
+`pid` (SIMC), `lqg_mit` (normalised MIT rule on the input gain, on `lqg_kf`), `lqg_lyapunov` (discrete Lyapunov
+MRAS on `lqg_kf`'s predicted state: feedforward and both state-feedback gains adapt), `self_tuning_lqg`
+(re-identifies the plant online and redesigns `lqg_kf`).
 """)
-    table = []
-    for r in rows:
-        table.append({"scenario": r["scenario"], "controller": r["controller"], "RMS error (mm)": 1e3 * r["rms_error_m"],
-                      "peak torque (N·m)": r["peak_torque_nm"], "torque rate RMS (N·m/s)": r["torque_rate_rms_nm_per_s"],
-                      "torque TV (N·m/s)": r["torque_total_variation_nm_per_s"], "stable": r["stable"],
-                      "interventions": r["interventions"], "fell back": r["fell_back"],
-                      "input gain": r["final_input_gain"] if r["final_input_gain"] is not None else "",
-                      "gain settles (s)": r["gain_settling_s"] if r["gain_settling_s"] is not None else "",
-                      "retunes": r["retunes"] if r["retunes"] is not None else ""})
-    report.table(table, digits=3)
+    report.section("Tuning (tuning seeds and plants only)")
+    if res.tuning:
+        rows = []
+        for r in res.tuning.table:
+            g = r["gamma"]
+            rows.append({"controller": r["controller"], "γ": str(tuple(g)) if isinstance(g, (tuple, list)) else g,
+                         "σ (1/s)": r["sigma"], "score": r["score"], "fell back": r["fell_back_fraction"],
+                         "runs": r["n_runs"]})
+        report.table(rows, digits=3)
+    report.text("Chosen: " + "; ".join(f"`{n}` {_fmt_h(res.hyperparameters.get(n))}" for n in ADAPTIVE
+                                          if n in cfg.controllers) + ".")
 
-    # --- verdicts -----------------------------------------------------------------------
-    by = {(r["scenario"], r["controller"]): r for r in rows}
-    adaptive = ("lqg_mit", "lqg_lyapunov", "self_tuning_lqg")
+    # --- cells ---------------------------------------------------------------------------------
+    report.section("Results per scenario and controller (evaluation runs)")
+    report.table([{"scenario": c.scenario, "controller": c.controller, "n": c.n,
+                   "RMS error (mm)": c.rms_error_mm_mean, "95 % CI (mm)": _ci(c, "rms_error_mm_ci95"),
+                   "peak torque max (N·m)": c.peak_torque_nm_max,
+                   "torque rate RMS (N·m/s)": c.torque_rate_rms_mean, "95 % CI": _ci(c, "torque_rate_rms_ci95"),
+                   "LQR cost": c.lqr_cost_mean, "LQR 95 % CI": _ci(c, "lqr_cost_ci95"),
+                   "interventions": c.interventions_mean, "fell back": c.fell_back_fraction,
+                   "stable": c.stable_fraction} for c in res.cells], digits=3)
+    n_runs = sum(c.n for c in res.cells)
+    unstable = [(c.scenario, c.controller, round((1 - c.stable_fraction) * c.n)) for c in res.cells
+                if c.stable_fraction < 1]
+    peak = max(c.peak_torque_nm_max for c in res.cells)
+    report.text(
+        f"LQR cost: Σ (e_θ² + 10e-3·τ²)·dt over the judged window, e_θ the LVDT error expressed as motor angle "
+        f"(rad), τ in N·m. Interventions: the supervisor's torque/rate clips and fallbacks per run. "
+        f"Largest peak torque in all {n_runs} runs: {peak:.2f} N·m (limit 8). "
+        + ("Unstable runs (the tracking metrics' test): "
+           + "; ".join(f"{ctl} on {sc}: {k}" for sc, ctl, k in unstable) + "." if unstable
+           else "Every run passed the stability test."))
 
-    def change(scen, ctrl, key="rms_error_m"):
-        return 100 * (by[(scen, ctrl)][key] / by[(scen, "lqg")][key] - 1)
+    # --- paired differences -------------------------------------------------------------------
+    report.section("Paired differences against each fixed baseline")
+    report.table([{"scenario": p.scenario, "controller": p.controller, "baseline": p.baseline,
+                   "Δ RMS error (mm)": p.diff_mm_mean, "95 % CI (mm)": f"[{p.diff_ci95[0]:.3g}, {p.diff_ci95[1]:.3g}]",
+                   "verdict": p.verdict} for p in res.paired], digits=3)
 
-    report.section("Where adaptation pays, and where it does not")
-    report.text("Change against the fixed LQG in the same scenario (negative is better); PID for comparison:")
-    report.table([{"scenario": sc, **{f"{c}: error (%)": change(sc, c) for c in (*adaptive, "pid")},
-                   **{f"{c}: torque rate (%)": change(sc, c, "torque_rate_rms_nm_per_s") for c in adaptive}}
-                  for sc in SCENARIOS], digits=3)
-    pays = [f"{c} on {sc} ({change(sc, c):+.0f} %)" for sc in SCENARIOS for c in adaptive if change(sc, c) < -5]
-    hurts = [f"{c} on {sc} ({change(sc, c):+.0f} %)" for sc in SCENARIOS for c in adaptive if change(sc, c) > 5]
-    flat = [sc for sc in SCENARIOS if all(abs(change(sc, c)) <= 5 for c in adaptive)]
+    # --- figures ---------------------------------------------------------------------------------
+    ctrls = list(cfg.controllers)
+    fig, ax = figure(width_in=9.0, height_in=4.2)
+    x = np.arange(len(scen_all))
+    width = 0.8 / len(ctrls)
+    for j, ctl in enumerate(ctrls):
+        cs = [res.cell(s, ctl) for s in scen_all]
+        m = np.array([c.rms_error_mm_mean for c in cs])
+        lo = np.array([c.rms_error_mm_ci95[0] for c in cs])
+        hi = np.array([c.rms_error_mm_ci95[1] for c in cs])
+        ax.errorbar(x - 0.4 + width * (j + 0.5), m, yerr=[m - lo, hi - m], fmt=MARKERS[ctl], ms=4, capsize=2,
+                    color=COLORS[ctl], label=ctl, lw=1)
+    ax.set_xticks(x, [s.replace("_", " ") for s in scen_all], fontsize=8)
+    ax.set_ylabel("RMS tracking error (mm), mean and 95 % CI")
+    ax.set_ylim(bottom=0)
+    ax.legend(fontsize=7, loc="upper left", bbox_to_anchor=(1.01, 1.0))
+    ax.grid(axis="y", alpha=0.3)
+    report.figure(fig, "errors_ci", "RMS tracking error per scenario and controller: mean over the evaluation runs "
+                  "with its 95 % interval (population: the held-out plants).")
+
+    fig, ax = figure(width_in=8.0, height_in=4.2)
+    for ctl in ctrls:
+        e = np.sort(1e3 * res.runs[("population", ctl)].rms_error_m)
+        ax.step(e, np.arange(1, e.size + 1) / e.size, where="post", color=COLORS[ctl], label=ctl, lw=1.2)
+    ax.set_xscale("log")
+    ax.set_xlabel("RMS tracking error on a held-out plant (mm)")
+    ax.set_ylabel("fraction of plants with error ≤ x")
+    ax.legend(fontsize=7, loc="upper left", bbox_to_anchor=(1.01, 1.0))
+    ax.grid(alpha=0.3)
+    report.figure(fig, "population_cdf", f"Distribution (empirical CDF) of the RMS error over the {cfg.n_population} "
+                  "held-out plants, per controller.")
+
+    # spring-change time course with the adapted gains (first evaluation seed)
+    sc_seed = cfg.evaluation_seeds[:1]
+    plants, design_p = named_plants("spring_change", sc_seed, spread=cfg.plant_spread)
+    t = np.arange(int(round(cfg.duration_s / 1e-3))) * 1e-3
+    fig, (a1, a2, a3) = figure(3, 1, sharex=True, height_in=7.5, width_in=9.0)
+    d_b0 = reduce(design_p).sopdt().b0
+    for ctl in ("lqg_kf", "lqg_mit", "lqg_lyapunov", "self_tuning_lqg"):
+        _, sim, c = run_group(ctl, plants, design_p, sc_seed, duration_s=cfg.duration_s, window_s=cfg.window_s,
+                              hyper=res.hyperparameters.get(ctl), keep=True)
+        a1.plot(t, 1e3 * (sim.output("lvdt", measured=False)[0] - sim.r[0]), lw=0.7, color=COLORS[ctl], label=ctl)
+        a2.plot(t, sim.torque_nm[0], lw=0.7, color=COLORS[ctl], label=ctl)
+        prim = getattr(c, "primary", None)
+        hist = prim.history() if prim is not None and hasattr(prim, "history") else np.zeros((0, 1, 1))
+        if ctl == "lqg_mit" and hist.size:
+            a3.plot(t[:hist.shape[0]], hist[:, 0, 0], color=COLORS[ctl], label="lqg_mit: input gain K_b")
+        elif ctl == "lqg_lyapunov" and hist.size:
+            for i, (lab, ls) in enumerate([("feedforward θ_r", "-"), ("feedback θ_x1 (angle)", "--"),
+                                           ("feedback θ_x2 (velocity)", ":")]):
+                a3.plot(t[:hist.shape[0]], hist[:, 0, i], color=COLORS[ctl], ls=ls, label=f"lqg_lyapunov: {lab}")
+        elif ctl == "self_tuning_lqg" and hist.size:
+            a3.plot(t[:hist.shape[0]], hist[:, 0, 1] / d_b0, color=COLORS[ctl], label="self_tuning_lqg: b0 / design b0")
+    a3.axhline(1.0, color="0.6", lw=0.6)
+    a1.set_ylabel("tracking error (mm)")
+    a2.set_ylabel("motor torque (N·m)")
+    a3.set_ylabel("gain / design value (–)")
+    a3.set_xlabel("time (s)")
+    a1.legend(fontsize=7, loc="upper left", bbox_to_anchor=(1.01, 1.0))
+    a3.legend(fontsize=7, loc="upper left", bbox_to_anchor=(1.01, 1.0))
+    a1.set_title(f"spring change, evaluation seed {sc_seed[0]}: designed for 180e3 N/m, run on the 70.6e3 N/m knee",
+                 fontsize=9)
+    report.figure(fig, "spring_change", "Spring change: tracking error, torque and the adapted gains (relative to "
+                  "their design values) over time.")
+
+    # --- the Lyapunov certificate ----------------------------------------------------------------
+    cert = res.certificate
+    report.section("The Lyapunov MRAS's certificate")
+    ev_am = np.abs(np.linalg.eigvals(cert.error_matrix))
     report.text(f"""
-**Pays (error down by more than 5 %):** {'; '.join(pays) or 'nowhere'}.
-
-**Hurts (error up by more than 5 %):** {'; '.join(hurts) or 'nowhere'}.
-
-**Makes no difference (within ±5 % for every adaptive controller):** {', '.join(flat) or 'no scenario'}.
-
-Read with the LQG's nature in mind (see `lqg-design`): with the report's weights it is a
-model-based feedforward that cannot see what changed. The MRAS layers adapt an input gain
-(and, for the Lyapunov rule, a small state feedback): that repairs a change of *static gain*
-(the spring change) and partly a load, but not a change of *phase* at 4 Hz (delay, friction),
-where the normalised MIT rule even raises the gain ({by[('friction_plus_220', 'lqg_mit')]['final_input_gain']:.2f} with +220 % friction) and the torque with it.
-The self-tuning LQG re-identifies the plant (b0, a1, a0 and the delay) and redesigns; it also
-improves the *nominal* case, because the identified model holds what the design model misses
-(friction lumped into damping, the cable mode's lag), and it pays for learning: the multisine
-probe it adds to keep the estimator excited raises the torque rate by
-{change('nominal', 'self_tuning_lqg', 'torque_rate_rms_nm_per_s'):+.0f} % on the nominal plant. The PID, with integral action,
-beats every LQG variant on the spring change ({1e3 * by[('spring_change', 'pid')]['rms_error_m']:.3f} mm) but is the worst on friction.
-No run exceeded the torque limit (largest peak {max(r['peak_torque_nm'] for r in rows):.2f} N·m of 8) or became unstable.
+For the loop as implemented the predicted-state error obeys e[k+1] = A_m e[k] + Γ θ̃ᵀφ[k] with A_m = Φ − ΓK the
+discrete nominal loop (|eigenvalues| {', '.join(f'{v:.4f}' for v in ev_am)}), exactly on a plant equal to the design
+model (the predictor removes the 7 ms delay; tested). P solves A_mᵀPA_m − P = −Q; the largest eigenvalue of
+A_mᵀPA_m − P is {cert.max_eig:.3g} ({'negative definite' if cert.discrete else 'NOT negative definite'}). V = eᵀPe +
+θ̃ᵀΓ_θ⁻¹θ̃ is non-increasing while κ = φᵀΓ_θφ < κ* = {cert.kappa_max:.4g} (tested along a matched noise-free run).
+On the spring change the adapted state feedback moved by ‖ΔK‖ = {cert.feedback_gain_change:.3g} (in N·m per rad and
+per rad/s; relative gains moved by {cert.feedback_gain_change_relative:.3g}). On the real knee the plant is not the
+design model (friction, the cable mode, other springs), so there the law is a Lyapunov-derived gradient law on the
+predicted-state error, guarded by the supervisor, not a proof.
 """)
 
-    # --- figures: tracking, torque, adaptive gains in the spring-change scenario -------------
-    fig, (ax1, ax2, ax3) = figure(3, 1, sharex=True, height_in=7.0)
-    sl = slice(0, ref.size)
-    for ctrl in ("lqg", "lqg_mit", "lqg_lyapunov", "self_tuning_lqg"):
-        res, hist = keep[("spring_change", ctrl)]
-        ax1.plot(t[sl], 1e3 * (res.output("lvdt", measured=False)[0, sl] - ref[sl]), lw=0.8, label=ctrl, color=COLORS[ctrl])
-        ax2.plot(t[sl], res.torque_nm[0, sl], lw=0.8, label=ctrl, color=COLORS[ctrl])
-        if hist.size:
-            ax3.plot(t[:hist.shape[0]], hist[:, 0, 0], label=f"{ctrl}: input gain K_b", color=COLORS[ctrl])
-    ax3.axhline(1 / 2.55, color="0.5", ls="--", label="ideal input gain (ratio of DC gains, 1/2.55)")
-    ax1.set_ylabel("tracking error (mm)")
-    ax2.set_ylabel("motor torque (N·m)")
-    ax3.set_ylabel("adapted gain (–)")
-    ax3.set_xlabel("time (s)")
-    ax1.legend(fontsize=7, ncol=2, loc="upper right")
-    ax3.legend(fontsize=7, loc="upper right")
-    ax1.set_title("spring change: controllers designed for 180e3 N/m on the 70.6e3 N/m knee")
-    report.figure(fig, "spring_change", "Spring change: tracking error, torque and the adapted gains over time.")
+    # --- closing note: verdicts against lqg_kf --------------------------------------------------
+    report.section("Where adaptation pays against lqg_kf, and where it does not")
+    vs = [p for p in res.paired if p.baseline == "lqg_kf"]
+    report.table([{"scenario": s, **{c: next(p.verdict for p in vs if p.scenario == s and p.controller == c)
+                                     for c in ADAPTIVE if c in cfg.controllers}} for s in scen_all])
 
-    fig, axes = figure(len(SCENARIOS), 1, sharex=True, height_in=9.0)
-    for ax, scen in zip(axes, SCENARIOS):
-        ax.plot(t[-600:], 1e3 * ref[-600:], "k", lw=1, label="reference")
-        for ctrl in ("lqg", "lqg_mit", "lqg_lyapunov", "self_tuning_lqg", "pid"):
-            res, _ = keep[(scen, ctrl)]
-            ax.plot(t[-600:], 1e3 * res.output("lvdt", measured=False)[0, -600:], lw=0.9, label=ctrl, color=COLORS[ctrl])
-        ax.set_ylabel(f"{scen}\nLVDT (mm)", fontsize=7)
-    axes[0].legend(fontsize=7, ncol=5, loc="upper right")
-    axes[-1].set_xlabel("time (s)")
-    report.figure(fig, "tracking_all", "The last 0.6 s of each scenario (LVDT, noise-free): fixed LQG, the two MRAS "
-                  "layers, the self-tuning LQG and the PID.")
+    def listing(kind):
+        items = [f"`{p.controller}` on {p.scenario} ({p.diff_mm_mean:+.3f} mm, CI [{p.diff_ci95[0]:+.3f}, "
+                 f"{p.diff_ci95[1]:+.3f}])" for p in vs if p.verdict == kind]
+        return "; ".join(items) if items else "nowhere"
 
-    # --- smoothed steps on the spring change ---------------------------------------------------
-    period = 1.0
-    steps = sum(smooth_step(t, amplitude=(1e-3 if i % 2 == 0 else -1e-3), t_start_s=0.25 + i * period / 2, rise_s=0.05)
-                for i in range(int(DURATION_S / (period / 2)) - 1))
-    fig, ax = figure()
-    ax.plot(t[-2000:], 1e3 * steps[-2000:], "k", lw=1, label="reference (smoothed ±1 mm steps)")
-    step_rows = []
-    for ctrl in ("lqg", "lqg_mit", "lqg_lyapunov", "self_tuning_lqg"):
-        row, res, _ = run_pair("spring_change", ctrl, ref=steps, seed=seed)
-        step_rows.append({"controller": ctrl, "RMS error (mm)": 1e3 * row["rms_error_m"], "peak torque (N·m)": row["peak_torque_nm"],
-                          "torque rate RMS (N·m/s)": row["torque_rate_rms_nm_per_s"]})
-        ax.plot(t[-2000:], 1e3 * res.output("lvdt", measured=False)[0, -2000:], lw=0.9, label=ctrl, color=COLORS[ctrl])
-    ax.set_xlabel("time (s)")
-    ax.set_ylabel("LVDT (mm)")
-    ax.legend(fontsize=7)
-    report.section("Smoothed steps, spring change")
-    report.table(step_rows, digits=3)
-    report.figure(fig, "steps", "Smoothed steps on the spring-change scenario (last 2 s).")
+    gentle = []
+    for c in ADAPTIVE:
+        if c not in cfg.controllers:
+            continue
+        ratios = [res.cell(s, c).torque_rate_rms_mean / res.cell(s, "lqg_kf").torque_rate_rms_mean for s in scen_all]
+        gentle.append(f"`{c}` {min(ratios):.2f}–{max(ratios):.2f}×")
+    fell = {c: max(res.cell(s, c).fell_back_fraction for s in scen_all) for c in ADAPTIVE if c in cfg.controllers}
+    report.text(f"""
+**Pays** (95 % interval of the paired difference below 0): {listing('pays')}.
 
-    # --- adaptation-gain sweep --------------------------------------------------------------
-    sweep = []
-    for ctrl, gs in GAMMAS.items():
-        for g in gs:
-            for scen in ("spring_change", "friction_plus_220", "nominal"):
-                row, _, _ = run_pair(scen, ctrl, ref=ref, seed=seed, gamma=g)
-                sweep.append({"controller": ctrl, "gamma": g if np.isscalar(g) else g[0], "scenario": scen,
-                              "rms_error_m": row["rms_error_m"], "peak_torque_nm": row["peak_torque_nm"],
-                              "stable": row["stable"], "fell_back": row["fell_back"]})
-    fig, axes = figure(1, 2, width_in=9.0)
-    for ax, ctrl in zip(axes, GAMMAS):
-        for scen in ("spring_change", "friction_plus_220", "nominal"):
-            pts = [s for s in sweep if s["controller"] == ctrl and s["scenario"] == scen]
-            g = np.array([s["gamma"] for s in pts])
-            e = np.array([s["rms_error_m"] for s in pts]) * 1e3
-            (ln,) = ax.semilogx(g, e, "o-", ms=3, label=scen)
-            fb = np.array([s["fell_back"] for s in pts])
-            if fb.any():
-                ax.semilogx(g[fb], e[fb], "x", color="k", ms=7)
-            ax.axhline(by[(scen, "lqg")]["rms_error_m"] * 1e3, color=ln.get_color(), ls=":", lw=0.8)
-        ax.set_xlabel(f"adaptation gain γ ({'normalised MIT' if ctrl == 'lqg_mit' else 'Lyapunov, γ_b'})")
-        ax.set_ylabel("RMS error (mm)")
-        ax.set_title(ctrl)
-    axes[0].legend(fontsize=7)
-    report.section("Adaptation-gain sweep")
-    sweep_lines = []
-    for ctrl in GAMMAS:
-        pts = [x for x in sweep if x["controller"] == ctrl and x["scenario"] == "spring_change"]
-        base = by[("spring_change", "lqg")]["rms_error_m"]
-        helps = [x["gamma"] for x in pts if x["rms_error_m"] < 0.9 * base and not x["fell_back"]]
-        falls = [x["gamma"] for x in pts if x["fell_back"]]
-        best = min(pts, key=lambda x: x["rms_error_m"])
-        sweep_lines.append(
-            f"- **{ctrl}** on the spring change: helps (error < 90 % of the fixed LQG's) for γ from "
-            f"{min(helps):g} to {max(helps):g}, best at γ = {best['gamma']:g} ({1e3 * best['rms_error_m']:.3f} mm); "
-            + (f"from γ = {min(falls):g} on the adaptation runs away and the supervisor falls back to the fixed LQG "
-               "(its error is then the LQG's)." if falls else "the supervisor never had to fall back.")
-            if helps else f"- **{ctrl}**: no γ in the sweep helps on the spring change.")
-        fr = [x for x in sweep if x["controller"] == ctrl and x["scenario"] == "friction_plus_220"]
-        worse = [x["gamma"] for x in fr if x["rms_error_m"] > 1.05 * by[("friction_plus_220", "lqg")]["rms_error_m"]]
-        if worse:
-            sweep_lines.append(f"  With +220 % friction it makes tracking worse for γ ≥ {min(worse):g}.")
-    report.text("\n".join(sweep_lines))
-    report.text("Dotted lines: the fixed LQG in the same scenario; × marks runs where the supervisor fell back.")
-    report.figure(fig, "gamma_sweep", "RMS error against the adaptation gain; × the supervisor fell back to the fixed LQG.")
+**Hurts** (interval above 0): {listing('hurts')}.
 
-    report.results.update({"rows": rows, "gamma_sweep": sweep, "steps_spring_change": step_rows,
-                           "duration_s": DURATION_S, "window_s": WINDOW_S})
+**No difference** (interval spans 0): {listing('no difference')}.
+
+Gentleness, torque-rate RMS relative to `lqg_kf` across the scenarios: {'; '.join(gentle)}. Largest share of runs
+in which the supervisor fell back to `lqg_kf`: {'; '.join(f'`{c}` {100 * v:.0f} %' for c, v in fell.items())}.
+""")
+    if res.warnings:
+        report.text("Warnings: " + " ".join(f"warning: {w}." for w in res.warnings))
+
+    out = res.to_json()
+    out["stability"] = {"n_runs": n_runs, "unstable": [{"scenario": s, "controller": c, "n": k} for s, c, k in unstable],
+                        "peak_torque_nm_max": peak}
+    report.results.update(out)
 
 
 if __name__ == "__main__":

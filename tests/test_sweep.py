@@ -230,7 +230,7 @@ def test_cli_sweep_writes_rows_and_refuses_overwrite(capsys, tmp_path):
 
 
 @pytest.mark.parametrize("extra, fragment", [
-    (["--controller", "fuzzy"], "unknown controller 'fuzzy' (available: lqg, pid, lqg_mit, lqg_lyapunov, "
+    (["--controller", "fuzzy"], "unknown controller 'fuzzy' (available: lqg, lqg_kf, pid, lqg_mit, lqg_lyapunov, "
                                 "self_tuning_lqg)"),
     (["--scheduler", "tcp://127.0.0.1:1"], "--scheduler needs --executor dask"),
     (["--executor", "threads"], "invalid choice"),

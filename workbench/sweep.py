@@ -270,6 +270,13 @@ def _lqg(p: KneeParams) -> Controller:
                          torque_limit_nm=p.torque_limit_nm, delay_compensation="predict")
 
 
+def _lqg_kf(p: KneeParams) -> Controller:
+    """The report's LQR with the exact discrete Kalman filter on the LVDT's real noise (:mod:`.control.lqg_kf`)."""
+    from .control.lqg_kf import lqg_kf
+
+    return lqg_kf(p, dt_s=DT_S)
+
+
 def _pid(p: KneeParams) -> Controller:
     """SIMC PID (Ms 1.4) on the SOPDT of the reduced model, anti-windup at the drive's current limit."""
     return PidController(pid_simc(reduce(p).sopdt()), dt_s=DT_S, u_limit=p.torque_limit_nm / p.torque_per_amp_nm)
@@ -290,6 +297,7 @@ def _adaptive(name: str) -> Callable[[KneeParams], Controller]:
 #: ``--controller`` accepts exactly these names; adding a controller is one entry here.
 CONTROLLERS: dict[str, Callable[[KneeParams], Controller]] = {
     "lqg": _lqg,
+    "lqg_kf": _lqg_kf,
     "pid": _pid,
     "lqg_mit": _adaptive("lqg_mit"),
     "lqg_lyapunov": _adaptive("lqg_lyapunov"),

@@ -71,8 +71,9 @@ def test_stuck_lvdt_is_detected():
 
 
 def test_runaway_adaptation_falls_back_to_the_fixed_lqg():
-    # the MIT rule with a huge gain on the knee: its input gain leaves [0.25, 4]
-    sup, res = run(gamma=1e9)
+    # the MIT rule with a huge gain on the knee: its input gain leaves [0.25, 4] (on lqg_kf's
+    # observer, issue 11, the loop stays inside up to γ = 1e9; 1e10 runs away)
+    sup, res = run(gamma=1e10)
     assert sup.fallen.all()
     assert any(r.startswith("fallback: adapted parameters") or r.startswith("fallback: tracking") for r in reasons(sup))
     assert np.all(np.abs(res.torque_nm) <= P.torque_limit_nm + 1e-12)

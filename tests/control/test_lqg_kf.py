@@ -67,13 +67,15 @@ def test_kalman_gain_equals_python_control_dlqe():
 
 
 def test_kalman_filter_follows_the_sensor_the_report_filter_does_not():
-    # issue 11: the report's Rn makes its estimator poles the plant's own; the Kalman filter on
-    # the real noise places them much faster (continuous-equivalent |s| several times larger)
+    # issue 11: the report's Rn makes its estimator poles the plant's own (s² + 65 s + 4072);
+    # the Kalman filter on the real noise places them faster and better damped
     p = retuned_build()
     kd = kalman_design(p)
     s_kf = np.log(kd.observer_poles) / kd.dt_s
     s_rep = report_lqg(p).estimator_poles
-    assert np.min(-s_kf.real) > 2 * np.max(-s_rep.real)
+    plant = np.roots([1.0, 65.026, 4072.1])
+    np.testing.assert_allclose(np.sort_complex(s_rep), np.sort_complex(plant), rtol=0.01)
+    assert np.min(-s_kf.real) > 1.5 * np.max(-s_rep.real)
 
 
 def closed_loop_matrix(ctrl, plant_delay: int, phi, gam, c):

@@ -1,9 +1,10 @@
 """The adaptive layer.
 
 laws         MIT, normalised MIT and Lyapunov rules as one-sample updates; robustness modifications
-mrac         textbook MRAS controllers and the knee's MRAS layer on the report's LQG
+mrac         textbook MRAS controllers and the knee's MRAS layer (MIT; discrete Lyapunov) on lqg_kf's observer
 self_tuning  the self-tuning LQG (indirect adaptation from the online estimator)
 supervisor   safety supervisor: sensor checks, bumpless fallback, torque and rate limits
 faults       injected LVDT faults for tests
 scenarios    the changed-plant scenarios and the controller line-up of adaptive-vs-lqg
+study        the adaptive-vs-fixed study: tuning apart from evaluation, CIs, paired verdicts, certificate
 """

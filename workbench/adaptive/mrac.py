@@ -13,32 +13,75 @@ Textbook cases (Åström & Wittenmark, *Adaptive Control*, 2nd ed., ch. 5), used
   the MIT rule (sensitivities filtered by a_m/(p + a_m)) or the Lyapunov rule
   (θ1' = −γ u_c e, θ2' = γ y e); both converge to θ1 = b_m/b, θ2 = (a_m − a)/b.
 
-The knee (:class:`KneeMrac`): the report's LQG stays the inner controller and its
-nominal closed loop is the reference model x_m' = (A − BK) x_m + B·Kdc·r. The plant's
-state comes from an *adaptation observer*, a Kalman filter weighted by the sensors' real
-noise (the LQG's own estimator, with the report's Rn, all but ignores the LVDT, so its
-state would never show a deviation). The model is delayed by the plant's delay before
-it is compared, so the delay itself is not taken for a model error. Two laws:
+The knee (:class:`KneeMrac`). Both laws sit on the observer of the fixed baseline
+``lqg_kf`` (:mod:`workbench.control.lqg_kf`: the report's LQR K, Kdc; the exact discrete
+Kalman filter on the 1 kHz ZOH model, weighted by the LVDT's real noise; the m-sample
+predictor), so that against ``lqg_kf`` the comparison isolates the adaptation. The filter is
+fed the torque actually sent (after the adaptive gains and the limit).
 
-* ``mit`` / ``mit-normalised``: adapt the input gain, u = K_b·u_lqg (the report's idea:
-  "adapt the input gain so the joint keeps following the reference model"),
-  K_b' = −γ e_y y_m (/(α + y_m²)), e_y the LVDT error;
-* ``lyapunov``: the report's appendix, u = K_b·u_lqg − K_aᵀ x̂, with
-  K_b' = −γ_b (p21 e1 + p22 e2) u_lqg and K_a' = +γ_a (p21 e1 + p22 e2) x̂,
-  e = x̂ − x_m, P from A_mᵀP + P A_m = −Q (scipy's Lyapunov solver).
+``mit`` / ``mit-normalised``: adapt the input gain, u = K_b·u_kf, u_kf the ``lqg_kf`` torque
+(the report's idea: "adapt the input gain so the joint keeps following the reference model");
+K_b' = −γ e_y y_m (/(α + y_m²)), e_y = y − y_m(k−m) the LVDT's error against the nominal loop's
+output delayed by the plant's delay. A gradient (MIT) rule: no stability claim.
+
+``lyapunov``: a discrete Lyapunov MRAS on the predicted state. Notation: Φ, Γ the ZOH model,
+m the whole-sample delay, z[k] = x̂_p[k] the filter's prediction of x[k+m] (the state when u[k]
+starts to act), r_f the (rate-limited) reference. Control, a state feedback and a feedforward
+whose every gain adapts::
+
+    u[k] = θ[k]ᵀ φ[k],   φ[k] = (Kdc r_f[k], −K₁ z₁[k], −K₂ z₂[k]),   θ₀ = (1, 1, 1)
+
+so θ are the gains relative to the design's (θ = θ₀ is ``lqg_kf``). Reference model, the
+nominal loop as implemented (discrete): x_m[k+1] = A_m x_m[k] + Γ Kdc r_f[k], A_m = Φ − ΓK.
+
+*Error model, with the delay.* On a plant equal to the design model the predictor removes
+the delay exactly: z[k] = x[k+m] (x̂ = x with a noise-free exact filter started at the true
+state; the commands in flight are known), so z[k+1] = Φ z[k] + Γ u[k], delay-free. The
+matching gains are θ* = θ₀ (more generally any plant Φ_p = Φ + Γ ℓᵀ, Γ_p = Γ, for which
+u = θ*ᵀφ recovers the model; an input-gain change Γ_p = βΓ, β > 0, scales the W term
+below by β). With e = z − x_m and θ̃ = θ − θ*::
+
+    e[k+1] = A_m e[k] + Γ θ̃[k]ᵀ φ[k]                       (the error the loop obeys)
+
+*Law* (evaluated at k+1, once e[k+1] is known, with the regressor of step k)::
+
+    θ[k+1] = θ[k] − Γ_θ φ[k] s[k+1],   s = Γᵀ P e,   A_mᵀ P A_m − P = −Q
+
+*Lyapunov function* V = eᵀPe + θ̃ᵀΓ_θ⁻¹θ̃. Its increment along the loop, exactly (v = θ̃ᵀφ,
+g = ΓᵀPA_m e, p = ΓᵀPΓ, κ = φᵀΓ_θφ, all at step k)::
+
+    ΔV = −eᵀQe − p v² + κ (g + p v)² = −ξᵀ M(κ) ξ,   ξ = (e, v),
+    M(κ) = diag(Q, p) − κ h hᵀ,   h = (A_mᵀPΓ, p)
+
+M(κ) ≻ 0 iff κ < κ* = 1 / (ΓᵀPA_m Q⁻¹ A_mᵀPΓ + p). So V is non-increasing, e → 0 and θ
+bounded, as long as κ[k] < κ* (the regressor, scaled by the gain, is bounded). The gain is
+Γ_θ = κ* diag(γ_b/s_r², γ_a/s₁², γ_a/s₂²)/3, with s the amplitudes of φ's components on the
+nominal loop for the report's 1 mm, 4 Hz motion, so κ ≤ κ*·max(γ) while the motion stays within
+those amplitudes; every step's κ/κ* is kept (``kappa_ratio``) and counted when ≥ 1
+(``certificate_violations``).
+
+*Assumptions*: plant = design model up to matching gains (no friction, no cable mode, no
+noise); integer delay known exactly; filter at the true state (else an exponentially
+decaying term is added); no torque saturation; projection (``Robustness`` bounds, a box in
+θ, which is the Γ_θ⁻¹-orthogonal projection for a diagonal Γ_θ) does not increase V;
+σ-modification, the dead zone and the freezes (torque at the limit, still reference) are
+robustness additions outside the certificate. On the real knee none of these hold exactly
+(friction, the cable mode, a mismatched plant make z differ from x[k+m]): there the law is a
+Lyapunov-*derived* gradient law on the predicted-state error, and the supervisor guards it.
 """
 
 from __future__ import annotations
 
+import dataclasses
 from typing import Literal
 
 import control
 import numpy as np
 import scipy.linalg
 
-from ..control.lqg import LqgController, LqgDesign, _zoh
-from ..params import KneeParams, reduce
-from ..plant import second_order
+from ..control.lqg import LqgDesign, _zoh
+from ..control.lqg_kf import DEFAULT_PROCESS_TORQUE_NM, KalmanLqgController, kalman_design
+from ..params import KneeParams
 from .laws import Robustness, integrate, lyapunov_rate, mit_rate
 
 __all__ = ["MitFeedforwardGain", "FirstOrderMrac", "KneeMrac"]
@@ -132,72 +175,89 @@ class FirstOrderMrac(_History):
         return u
 
 
-def adaptation_observer(params: KneeParams, *, process_torque_nm: float = 0.02) -> np.ndarray:
-    """Kalman gain (2, 1) weighted by the LVDT's real noise and an unknown torque of
-    ``process_torque_nm`` rms (friction, load): a fast observer of the actual plant."""
-    red = reduce(params)
-    s = second_order(red)
-    rn = max(params.lvdt_noise_m**2 + params.lvdt_resolution_m**2 / 12, 1e-18)
-    l, _, _ = control.lqe(s.A, s.B, s.C[:1], process_torque_nm**2, rn)
-    return np.asarray(l)
+def _amplitudes(a_m: np.ndarray, b_m: np.ndarray, *, dt_s: float, frequency_hz: float = 4.0,
+                amplitude_m: float = 1e-3) -> np.ndarray:
+    """|x_m| of the discrete model x_m[k+1] = A_m x_m + b_m r for a sine r of the given amplitude."""
+    z = np.exp(1j * 2 * np.pi * frequency_hz * dt_s)
+    return amplitude_m * np.abs(np.linalg.solve(z * np.eye(a_m.shape[0]) - a_m, b_m))
 
 
 class KneeMrac(_History):
-    """The report's LQG with an MRAS layer on top (see the module docstring).
+    """An MRAS layer on the ``lqg_kf`` observer and LQR (see the module docstring).
 
-    ``rule``: ``mit``, ``mit-normalised`` or ``lyapunov``; ``gamma`` the adaptation gain
-    (for ``lyapunov`` a pair (γ_b, γ_a)); ``q`` the weight of the Lyapunov equation.
-    Adaptation freezes while the commanded torque is at the limit and while the
-    reference is still (RMS over ``excitation_window_s`` below ``min_reference_m``).
-    Adapted parameters: ``theta[:, 0]`` = K_b, ``theta[:, 1:]`` = K_a (lyapunov).
+    ``design``: the LQR (K, Kdc) of the design parameters; ``params``: the design parameters
+    (delay, LVDT noise, torque limit). ``rule``: ``mit``, ``mit-normalised`` or ``lyapunov``;
+    ``gamma``: the adaptation gain, for ``lyapunov`` a pair (γ_b, γ_a) of fractions of the
+    certificate's κ* (feedforward, state feedback; both > 0 by default); ``q`` the weight
+    of the discrete Lyapunov equation (per state of the design model). Adaptation freezes
+    while the torque is at its limit and while the reference is still (RMS over
+    ``excitation_window_s`` below ``min_reference_m``). Adapted parameters ``theta``:
+    ``mit``: (K_b,); ``lyapunov``: the gains relative to the design's, (feedforward Kdc,
+    feedback K₁, feedback K₂), all 1 at the start.
     """
 
     def __init__(self, design: LqgDesign, params: KneeParams, *, dt_s: float = 1e-3,
                  rule: Literal["mit", "mit-normalised", "lyapunov"] = "lyapunov", gamma=None,
-                 q=np.diag([1.0, 1e-3]), alpha_m2: float = (0.2e-3) ** 2,
-                 robustness: Robustness | None = None, min_reference_m: float = 0.05e-3,
-                 excitation_window_s: float = 0.25, record: bool = False):
+                 q=None, alpha_m2: float = (0.2e-3) ** 2, robustness: Robustness | None = None,
+                 min_reference_m: float = 0.05e-3, excitation_window_s: float = 0.25,
+                 process_torque_nm: float = DEFAULT_PROCESS_TORQUE_NM, record: bool = False):
         super().__init__(record)
         if rule not in ("mit", "mit-normalised", "lyapunov"):
             raise ValueError(f"rule must be 'mit', 'mit-normalised' or 'lyapunov', got {rule!r}")
         self.rule, self.dt_s, self.design = rule, float(dt_s), design
         self.gain = params.torque_per_amp_nm
         self.limit = params.torque_limit_nm
-        self.inner = LqgController(design, dt_s=dt_s, delay_s=params.delay_s, torque_per_amp_nm=1.0,
-                                   torque_limit_nm=np.inf, delay_compensation="predict")
-        self.m = int(round(params.delay_s / dt_s))
-        a, b, c = design.a, design.b, design.c[:1]
-        a_m = a - b @ design.K
-        self.phi_m, gm = _zoh(a_m, b * design.Kdc, dt_s)
-        self.gam_m = gm[:, 0]
-        self.c = c[0]
-        # the adaptation observer on the design model, fed the torque acting now
-        l = adaptation_observer(params)
-        self.phi_o, go = _zoh(a - l @ c, np.hstack([b, l]), dt_s)
-        self.gam_ou, self.gam_oy = go[:, 0], go[:, 1]
-        self.p = scipy.linalg.solve_continuous_lyapunov(a_m.T, -np.asarray(q, dtype=float))
-        self.pb = self.p[1, :]  # b₀ᵀP with b₀ = [0, 1]: (p21, p22)
+        kd = kalman_design(params, dt_s=dt_s, process_torque_nm=process_torque_nm)
+        kd = dataclasses.replace(kd, regulator=design)
+        self.kf = KalmanLqgController(kd, torque_per_amp_nm=1.0)
+        self.m = kd.m
+        self.K = np.asarray(design.K, dtype=float)[0]
+        self.Kdc = float(design.Kdc)
+        phi, gam = kd.phi, kd.gam[:, 0]
+        self.a_m = phi - np.outer(gam, self.K)  # the nominal loop as implemented (discrete)
+        self.b_m = gam * self.Kdc
+        self.c = kd.c[0]
+        self.gam = gam
+        # angle and velocity errors weighted alike at the 4 Hz of the motion (rad and rad/s)
+        q = np.diag([1.0, (2 * np.pi * 4.0) ** -2]) if q is None else np.asarray(q, dtype=float)
+        self.q = q
+        # discrete Lyapunov equation A_mᵀ P A_m − P = −Q (scipy solves A X Aᵀ − X + Q = 0)
+        self.p = scipy.linalg.solve_discrete_lyapunov(self.a_m.T, q)
+        self.pg = self.p @ gam  # PΓ: s = Γᵀ P e = e · PΓ
+        h = np.concatenate([self.a_m.T @ self.pg, [gam @ self.pg]])
+        d_inv = np.zeros((3, 3))
+        d_inv[:2, :2] = np.linalg.inv(q)
+        d_inv[2, 2] = 1.0 / (gam @ self.pg)
+        self.kappa_max = float(1.0 / (h @ d_inv @ h))
         if gamma is None:
-            gamma = {"mit": 2e5, "mit-normalised": 20.0, "lyapunov": (2e3, 0.0)}[rule]
+            gamma = {"mit": 2e5, "mit-normalised": 20.0, "lyapunov": (0.5, 0.5)}[rule]
         self.gamma = gamma
         self.alpha = alpha_m2
         n_theta = 1 if rule != "lyapunov" else 3
+        if rule == "lyapunov":
+            g_b, g_a = (float(g) for g in gamma)
+            if g_b < 0 or g_a < 0:
+                raise ValueError("the Lyapunov gains (γ_b, γ_a) must be >= 0")
+            amp = _amplitudes(self.a_m, self.b_m, dt_s=dt_s)
+            scale = np.array([self.Kdc * 1e-3, abs(self.K[0]) * amp[0], abs(self.K[1]) * amp[1]])
+            self.gamma_theta = self.kappa_max * np.array([g_b, g_a, g_a]) / scale**2 / 3
         if robustness is None:
-            lo = np.array([0.2] + [-np.inf] * (n_theta - 1))
-            hi = np.array([5.0] + [np.inf] * (n_theta - 1))
-            robustness = Robustness(lower=lo, upper=hi, sigma=0.0, dead_zone=0.0)
+            robustness = Robustness(lower=np.full(n_theta, 0.2), upper=np.full(n_theta, 5.0), sigma=0.0, dead_zone=0.0)
         self.rob = robustness
-        self.theta0 = np.array([1.0] + [0.0] * (n_theta - 1))
+        self.theta0 = np.ones(n_theta)
         self.min_ref = min_reference_m
         self.win = max(int(round(excitation_window_s / dt_s)), 1)
 
     def reset(self, n_scenarios: int) -> None:
         n = n_scenarios
-        self.inner.reset(n)
+        self.kf.reset(n)
         self.xm = np.zeros((n, 2))
-        self.xm_buf = np.zeros((n, self.m + 1, 2))  # model states of the last m samples
-        self.xo = np.zeros((n, 2))
-        self.tau_buf = np.zeros((n, max(self.m, 1)))
+        self.xm_buf = np.zeros((n, self.m + 1, 2))  # model states of the last m samples (MIT)
+        self.phi_prev = np.zeros((n, 3))
+        self.frozen_prev = np.ones(n, dtype=bool)
+        self.e = np.zeros((n, 2))
+        self.kappa_ratio = np.zeros(n)
+        self.certificate_violations = np.zeros(n, dtype=int)
         self.r2 = np.zeros(n)  # running mean of r² for the excitation check
         self.theta = np.tile(self.theta0, (n, 1))
         self.theta_history = []
@@ -207,40 +267,56 @@ class KneeMrac(_History):
     def adapted_gain(self) -> np.ndarray:
         return self.theta[:, 0]
 
+    @property
+    def feedback_gain(self) -> np.ndarray:
+        """The state feedback in use, K ⊙ θ_x (N, 2) in N·m/rad, N·m·s/rad (lyapunov; else K·K_b)."""
+        if self.rule == "lyapunov":
+            return self.K[None, :] * self.theta[:, 1:]
+        return self.K[None, :] * self.theta[:, :1]
+
+    def lyapunov_value(self, theta_star=None) -> np.ndarray:
+        """V = eᵀPe + θ̃ᵀΓ_θ⁻¹θ̃ now (lyapunov rule), θ̃ = θ − θ* (default θ* = θ₀, the matched case)."""
+        ts = self.theta0 if theta_star is None else np.asarray(theta_star, dtype=float)
+        tt = self.theta - ts
+        return np.einsum("ni,ij,nj->n", self.e, self.p, self.e) + np.sum(tt**2 / self.gamma_theta, axis=1)
+
     def step(self, r: np.ndarray, y: np.ndarray) -> np.ndarray:
         n = len(r)
-        u_l = self.inner.step(r, y)  # torque (the inner controller runs with gain 1)
-        # compare the plant now with the model as it was m samples ago (the delay)
-        xm_delayed = self.xm_buf[:, 0]
-        ym = xm_delayed @ self.c
-        e_y = y[:, 0] - ym
-        e = self.xo - xm_delayed
-        s = e @ self.pb
+        kf = self.kf
+        r_f = kf.reference(r)
+        kf.estimate(np.asarray(y, dtype=float)[:, 0])
+        z = kf.predict()
         lam = 1.0 / self.win
-        self.r2 = (1 - lam) * self.r2 + lam * r**2
+        self.r2 = (1 - lam) * self.r2 + lam * np.asarray(r, dtype=float) ** 2
         quiet = self.r2 < self.min_ref**2
+        theta0 = np.tile(self.theta0, (n, 1))
         if self.rule == "lyapunov":
-            phi = np.concatenate([u_l[:, None], -self.xo], axis=1)  # d/dθ of u = K_b u_l − K_aᵀx̂
-            gam = np.array([self.gamma[0], self.gamma[1], self.gamma[1]])
-            rate = lyapunov_rate(s, phi, gamma=gam)
-            err = s
+            phi = np.stack([self.Kdc * r_f, -self.K[0] * z[:, 0], -self.K[1] * z[:, 1]], axis=1)
+            self.e = z - self.xm
+            s = self.e @ self.pg
+            if self.k > 0:  # θ[k] from θ[k−1], the regressor of step k−1 and the error it caused
+                rate = -(self.gamma_theta[None, :] * self.phi_prev * s[:, None]) / self.dt_s
+                self.theta = integrate(self.theta, rate, dt_s=self.dt_s, error=s, robustness=self.rob,
+                                       theta0=theta0, frozen=self.frozen_prev)
+            self.kappa_ratio = np.sum(self.gamma_theta * phi**2, axis=1) / self.kappa_max
+            self.certificate_violations += self.kappa_ratio >= 1
+            tau = np.sum(self.theta * phi, axis=1)
+            self.phi_prev = phi
         else:
+            u_kf = -(z @ self.K) + self.Kdc * r_f
+            ym = self.xm_buf[:, 0] @ self.c  # the nominal loop's output, m samples ago (the delay)
+            e_y = y[:, 0] - ym
             rate = mit_rate(e_y, ym[:, None], gamma=self.gamma, normalised=self.rule == "mit-normalised",
                             alpha=self.alpha)
-            err = e_y
-        tau = self.theta[:, 0] * u_l
-        if self.rule == "lyapunov":
-            tau = tau - np.sum(self.theta[:, 1:] * self.xo, axis=1)
+            tau = self.theta[:, 0] * u_kf
+            frozen = quiet | ((np.abs(tau) >= self.limit) & self.rob.freeze_when_saturated)
+            self.theta = integrate(self.theta, rate, dt_s=self.dt_s, error=e_y, robustness=self.rob,
+                                   theta0=theta0, frozen=frozen)
         tau_c = np.clip(tau, -self.limit, self.limit)
-        frozen = quiet | ((np.abs(tau) >= self.limit) & self.rob.freeze_when_saturated)
-        self.theta = integrate(self.theta, rate, dt_s=self.dt_s, error=err, robustness=self.rob,
-                               theta0=np.tile(self.theta0, (n, 1)), frozen=frozen)
-        # observer: the torque acting on the plant now is the one commanded m samples ago
-        tau_acting = self.tau_buf[:, 0] if self.m else tau_c
-        self.xo = self.xo @ self.phi_o.T + tau_acting[:, None] * self.gam_ou + y[:, :1] * self.gam_oy
-        if self.m:
-            self.tau_buf = np.concatenate([self.tau_buf[:, 1:], tau_c[:, None]], axis=1)
-        self.xm = self.xm @ self.phi_m.T + r[:, None] * self.gam_m
+        self.frozen_prev = quiet | ((np.abs(tau) >= self.limit) & self.rob.freeze_when_saturated)
+        kf.push(tau_c)  # the filter sees the torque sent
+        self.xm = self.xm @ self.a_m.T + r_f[:, None] * self.b_m
         self.xm_buf = np.concatenate([self.xm_buf[:, 1:], self.xm[:, None]], axis=1)
+        self.k += 1
         self._log(self.theta)
         return tau_c / self.gain

@@ -11,10 +11,12 @@ A scenario is a pair (true plant, parameters the controllers were designed for):
   with its own degree of freedom and gravity is future work).
 
 Controllers (names as in the results): ``open_loop`` (inverse DC gain), ``pid`` (SIMC,
-Ms 1.4), ``lqg`` (the report's, delay predicted), ``lqg_mit`` and ``lqg_lyapunov`` (the
-MRAS layer of :mod:`.mrac` under the :class:`.supervisor.Supervisor`), and
-``self_tuning_lqg`` (:mod:`.self_tuning`, also supervised), each built from the *design*
-parameters only.
+Ms 1.4), ``lqg`` (the report's, delay predicted), ``lqg_kf`` (the report's LQR with the
+exact discrete Kalman filter on the LVDT's real noise, :mod:`workbench.control.lqg_kf`),
+``lqg_mit`` and ``lqg_lyapunov`` (the MRAS layer of :mod:`.mrac` on ``lqg_kf``'s observer,
+under the :class:`.supervisor.Supervisor`), and ``self_tuning_lqg`` (:mod:`.self_tuning`,
+redesigning ``lqg_kf``, also supervised), each built from the *design* parameters only. The
+supervisor falls back to ``lqg_kf``, so that adaptive against ``lqg_kf`` isolates adaptation.
 """
 
 from __future__ import annotations
@@ -25,14 +27,16 @@ from collections.abc import Callable
 import numpy as np
 
 from ..control.lqg import LqgController, report_lqg
+from ..control.lqg_kf import lqg_kf
 from ..control.pid import PidController, pid_simc
 from ..control.robustness import vary
 from ..params import KneeParams, first_build, reduce, retuned_build
 from ..sim import Controller, Feedforward
+from .laws import Robustness
 from .mrac import KneeMrac
 from .supervisor import Supervisor
 
-__all__ = ["SCENARIOS", "scenario", "CONTROLLER_NAMES", "make_controller", "DEFAULT_GAMMA"]
+__all__ = ["SCENARIOS", "scenario", "CONTROLLER_NAMES", "make_controller", "DEFAULT_GAMMA", "DEFAULT_SIGMA"]
 
 SHIN_LOAD_KGM2 = 0.05
 
@@ -59,12 +63,14 @@ def scenario(name: str) -> tuple[KneeParams, KneeParams]:
     return table[name]
 
 
-CONTROLLER_NAMES = ("open_loop", "pid", "lqg", "lqg_mit", "lqg_lyapunov", "self_tuning_lqg")
+CONTROLLER_NAMES = ("open_loop", "pid", "lqg", "lqg_kf", "lqg_mit", "lqg_lyapunov", "self_tuning_lqg")
 
-#: Adaptation gains, from the sweep in the adaptive-vs-lqg report: the normalised MIT rule
-#: at the sweep's best; the Lyapunov rule a factor 3 below its best, where K_b's
-#: oscillation at twice the reference frequency (and so the torque's) is smaller.
-DEFAULT_GAMMA = {"lqg_mit": 1.0, "lqg_lyapunov": (3e5, 0.0)}
+#: Adaptation gains: chosen by :func:`workbench.adaptive.study.tune` on the tuning seeds and
+#: plants, which the evaluation never scores (``experiments/adaptive_vs_lqg.py`` reruns the
+#: tuning and warns if its choice differs from these). Lyapunov: (γ_b, γ_a), fractions of κ*.
+DEFAULT_GAMMA = {"lqg_mit": 0.3, "lqg_lyapunov": (0.5, 0.5)}
+#: σ-leakage towards the design gains (1/s), chosen with the gains.
+DEFAULT_SIGMA = {"lqg_mit": 0.2, "lqg_lyapunov": 0.0}
 
 
 def _lqg(design_p: KneeParams) -> LqgController:
@@ -74,14 +80,18 @@ def _lqg(design_p: KneeParams) -> LqgController:
 
 
 def supervised(primary: Controller, design_p: KneeParams, **options) -> Supervisor:
-    """``primary`` under the supervisor, falling back to the fixed LQG of ``design_p``."""
+    """``primary`` under the supervisor, falling back to the fixed ``lqg_kf`` of ``design_p``."""
     bounds = options.pop("theta_bounds", None)
-    return Supervisor(primary, _lqg(design_p), dt_s=1e-3, torque_per_amp_nm=design_p.torque_per_amp_nm,
+    return Supervisor(primary, lqg_kf(design_p), dt_s=1e-3, torque_per_amp_nm=design_p.torque_per_amp_nm,
                       torque_limit_nm=design_p.torque_limit_nm, theta_bounds=bounds, **options)
 
 
-def make_controller(name: str, design_p: KneeParams, *, gamma=None) -> Controller:
-    """A fresh controller ``name`` designed from ``design_p`` (the plant is not known to it)."""
+def make_controller(name: str, design_p: KneeParams, *, gamma=None, sigma: float | None = None) -> Controller:
+    """A fresh controller ``name`` designed from ``design_p`` (the plant is not known to it).
+
+    ``gamma`` (default :data:`DEFAULT_GAMMA`) and ``sigma`` (σ-leakage towards the design
+    gains, 1/s; default :data:`DEFAULT_SIGMA`) apply to the MRAS layers.
+    """
     red = reduce(design_p)
     if name == "open_loop":
         return Feedforward(1 / red.sopdt().dc_gain)
@@ -89,12 +99,18 @@ def make_controller(name: str, design_p: KneeParams, *, gamma=None) -> Controlle
         return PidController(pid_simc(red.sopdt()), dt_s=1e-3, u_limit=design_p.torque_limit_nm / design_p.torque_per_amp_nm)
     if name == "lqg":
         return _lqg(design_p)
+    if name == "lqg_kf":
+        return lqg_kf(design_p)
     if name in ("lqg_mit", "lqg_lyapunov"):
         rule = "mit-normalised" if name == "lqg_mit" else "lyapunov"
         g = DEFAULT_GAMMA[name] if gamma is None else gamma
-        mrac = KneeMrac(report_lqg(design_p), design_p, rule=rule, gamma=g)
-        n = mrac.theta0.size
-        bounds = (np.array([0.25] + [-np.inf] * (n - 1)), np.array([4.0] + [np.inf] * (n - 1)))
+        sigma = DEFAULT_SIGMA[name] if sigma is None else sigma
+        n = 1 if rule != "lyapunov" else 3
+        # every adapted gain is relative to its design value: projected into [0.2, 5], and the
+        # supervisor falls back when one leaves [0.25, 4]
+        rob = Robustness(lower=np.full(n, 0.2), upper=np.full(n, 5.0), sigma=float(sigma))
+        mrac = KneeMrac(report_lqg(design_p), design_p, rule=rule, gamma=g, robustness=rob)
+        bounds = (np.full(n, 0.25), np.full(n, 4.0))
         return supervised(mrac, design_p, theta_bounds=bounds)
     if name == "self_tuning_lqg":
         from .self_tuning import SelfTuningLqg

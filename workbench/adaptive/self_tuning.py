@@ -10,9 +10,11 @@ the model its design was made for and re-solves the LQG (same weights) only if
 * the estimator says the data excite the parameters, and
 * b0 or a0 moved by more than ``hysteresis`` (relative) from the design's, for
   ``confirm_checks`` consecutive checks (so noise does not retune it),
-* and the estimate is physical (stable, positive gain).
+* and the estimate is physical (stable, positive gain, delay >= 0).
 
-The physical model for the design follows from the SOPDT with the *input gain known*
+Each design is ``lqg_kf``'s (:mod:`workbench.control.lqg_kf`: the report's LQR, the exact
+discrete Kalman filter on the LVDT's real noise, the delay predictor), so against the fixed
+``lqg_kf`` the comparison isolates the retuning. The physical model for the design follows from the SOPDT with the *input gain known*
 (the drive's torque constant does not change when the spring or the load does) and the
 output gain c of the design parameters: J = gain·c/b0, d = a1·J, k = a0·J; the
 estimated delay replaces the design's in the predictor. A spring
@@ -28,7 +30,7 @@ from collections.abc import Callable
 
 import numpy as np
 
-from ..control.lqg import LqgController, report_lqg
+from ..control.lqg_kf import KalmanLqgController, lqg_kf
 from ..params import KneeParams, ReducedParams, Sopdt, reduce
 from ..signals import multisine
 
@@ -73,10 +75,10 @@ class SelfTuningLqg:
         self.probe = (multisine(fs_hz=1 / dt_s, period_s=2.0, band_hz=probe_band_hz, rms=probe_rms_a, seed=seed).u
                       if probe_rms_a > 0 else np.zeros(1))
 
-    def _controller(self, red: ReducedParams) -> LqgController:
-        return LqgController(report_lqg(red), dt_s=self.dt_s, delay_s=red.delay_s,
-                             torque_per_amp_nm=self.p.torque_per_amp_nm, torque_limit_nm=self.p.torque_limit_nm,
-                             delay_compensation="predict")
+    def _controller(self, red: ReducedParams) -> KalmanLqgController:
+        # the observer of the fixed baseline lqg_kf (the LVDT's noise from the design
+        # parameters), on the re-identified model and delay
+        return lqg_kf(self.p, dt_s=self.dt_s, reduced=red)
 
     def reset(self, n_scenarios: int) -> None:
         self.n = n_scenarios
@@ -97,7 +99,8 @@ class SelfTuningLqg:
 
     def _maybe_retune(self, i: int) -> None:
         est, excited = self.read(self.ests[i])
-        if est is None or not excited or not (est.a0 > 0 and est.a1 > 0 and est.b0 > 0):
+        # physical: stable, positive gain, and a delay >= 0 (the estimator can return one just below 0)
+        if est is None or not excited or not (est.a0 > 0 and est.a1 > 0 and est.b0 > 0 and est.delay_s >= 0):
             self.pending[i] = 0
             return
         cur = self.models[i].sopdt()

@@ -17,14 +17,17 @@ Model (ZOH of the 2nd-order design model at ``dt_s``, whole-sample delay m = rou
   Coulomb friction and stiction, 0.025/0.032 N·m on the retuned knee, that the 2nd-order
   model lumps into viscous damping; the cable mode; a load). σ_w sets how far the filter
   trusts the LVDT over the model, so it sets the loop's real feedback, and that is bounded by
-  robustness, not by accuracy: on the nominal knee a larger σ_w tracks better (0.28 mm RMS at
-  1e-3 N·m, 0.25 mm at 0.1), but a fixed loop must survive the plants it meets, and the most
-  demanding one of the study, the free knee with a 0.05 kg·m² shin load (22 kg reflected to
-  the cable), becomes unstable from σ_w ≈ 3e-3 N·m (measured: 2e-3 stable, 3e-3 limit-cycles
-  at the torque limit). Default σ_w = 1e-3 N·m, a factor 3 below that border; the loop then
-  also stays stable, with bounded torque, for springs 35–120 kN/m, friction × 0.3–8, delays
-  4–14 ms and LVDT noise up to 20 µm (``tests/adaptive/test_registry_extremes.py``). The
-  observer poles are then at −82 ± 93j rad/s (|z| = 0.92); the report's filter's sit on the
+  robustness, not by accuracy: on the nominal knee a larger σ_w tracks better (0.30 mm RMS at
+  3e-4 N·m, 0.28 mm at 1e-3, 0.25 mm at 0.1), but a fixed loop, designed once for the 7 ms
+  knee, must stay stable over the plants it may meet. Measured on the nonlinear knee: the
+  worst corner of the box spring 35–120 kN/m × friction × 0.3–8 × delay 4–14 ms × LVDT noise
+  1–20 µm (soft spring, long delay, little friction) limit-cycles at the torque limit from
+  σ_w ≈ 1e-3 N·m (7e-4 passes all 16 corners), and the free knee with a 0.05 kg·m² shin load
+  (22 kg reflected to the cable) from ≈ 3e-3. Default σ_w = 5e-4 N·m, a factor 2 below the
+  first border: every corner stays stable with bounded torque
+  (``tests/adaptive/test_registry_extremes.py``). The price is visible: ``lqg_kf`` then
+  feeds back gently and tracks only a little better than the report's LQG on the nominal
+  knee. Its observer poles sit at about −57 ± 72j rad/s; the report's filter's sit on the
   plant's own poles (−33 ± 55j rad/s): this filter corrects from the sensor, the report's
   does not.
 
@@ -57,7 +60,7 @@ from .lqg import REPORT_WEIGHTS, LqgDesign, _zoh, lqg_design
 __all__ = ["KalmanDesign", "kalman_design", "KalmanLqgController", "lqg_kf", "DEFAULT_PROCESS_TORQUE_NM"]
 
 #: Std of the unmodelled torque per sample (N·m); see the module docstring for why.
-DEFAULT_PROCESS_TORQUE_NM = 1e-3
+DEFAULT_PROCESS_TORQUE_NM = 5e-4
 
 
 @dataclass(frozen=True)

@@ -1,0 +1,105 @@
+"""The adaptive-vs-fixed study: statistics against scipy, the protocol's disjointness, the results keys."""
+
+import numpy as np
+import pytest
+import scipy.stats
+
+from workbench.adaptive.study import (StudyConfig, mean_ci, named_plants, paired_difference, population_plants,
+                                      run_study, verdict)
+from workbench.sweep import draw_scenarios, scenario_params
+
+
+def test_mean_ci_is_the_student_t_interval():
+    x = np.array([0.31, 0.29, 0.35, 0.30, 0.28, 0.33])
+    m, lo, hi = mean_ci(x)
+    ref = scipy.stats.t.interval(0.95, x.size - 1, loc=x.mean(), scale=scipy.stats.sem(x))
+    assert m == pytest.approx(x.mean(), rel=1e-12)
+    np.testing.assert_allclose((lo, hi), ref, rtol=1e-12)
+    assert mean_ci([1.0])[1:] == (-np.inf, np.inf)  # one run: no interval to stand behind
+
+
+@pytest.mark.parametrize("lo, hi, want", [(-0.3, -0.1, "pays"), (0.1, 0.3, "hurts"), (-0.1, 0.2, "no difference"),
+                                          (-0.2, 0.0, "no difference")])
+def test_verdict_from_the_interval(lo, hi, want):
+    assert verdict(lo, hi) == want
+
+
+def test_paired_difference_uses_the_pairs():
+    # a constant offset of −0.05 with large run-to-run scatter: unpaired it would span 0,
+    # paired the interval is a point below 0
+    rng = np.random.default_rng(0)
+    base = rng.uniform(0.2, 1.5, 30)
+    m, lo, hi, v = paired_difference(base - 0.05, base)
+    assert m == pytest.approx(-0.05, abs=1e-12) and hi < 0 and v == "pays"
+    with pytest.raises(ValueError, match="same shape"):
+        paired_difference(base, base[:-1])
+
+
+def test_protocol_rejects_overlapping_seeds():
+    with pytest.raises(ValueError, match="overlap"):
+        StudyConfig(tuning_seeds=(0, 1), evaluation_seeds=(1, 2))
+    with pytest.raises(ValueError, match="different seeds"):
+        StudyConfig(tuning_population_seed=3, population_seed=3)
+
+
+def test_plants_follow_their_seeds():
+    a, design = named_plants("spring_change", [1000, 1001], spread=0.2)
+    b, _ = named_plants("spring_change", [1000], spread=0.2)
+    assert a[0] == b[0] and a[0] != a[1]
+    assert design.spring_stiffness_n_per_m == 180e3  # designed for the first build
+    # the scatter stays inside ×1.2 of the scenario's plant
+    base, _ = named_plants("spring_change", [1000], spread=0.0)
+    assert 1 / 1.2 <= a[1].spring_stiffness_n_per_m / base[0].spring_stiffness_n_per_m <= 1.2
+    # the population is the sweep's own draw
+    pop = population_plants(3, seed=7)
+    rows = draw_scenarios(None, 3, seed=7).to_dict(orient="records")
+    assert pop == [scenario_params(r) for r in rows]
+
+
+KEYS = {
+    "protocol": {"tuning_seeds", "evaluation_seeds", "n_population", "hyperparameters"},
+    "cell": {"scenario", "controller", "n", "rms_error_mm_mean", "rms_error_mm_ci95", "peak_torque_nm_max",
+             "torque_rate_rms_mean", "lqr_cost_mean"},
+    "paired": {"scenario", "controller", "baseline", "diff_mm_mean", "diff_ci95", "verdict"},
+    "lyapunov": {"error_matrix", "p_matrix", "discrete", "max_eig", "feedback_gain_change"},
+}
+
+
+@pytest.fixture(scope="module")
+def small_study():
+    cfg = StudyConfig(tuning_seeds=(0,), evaluation_seeds=(1000, 1001, 1002), n_tuning_population=2, n_population=3,
+                      scenarios=("nominal", "spring_change"), controllers=("lqg", "lqg_kf", "lqg_mit", "lqg_lyapunov"),
+                      duration_s=1.0, window_s=0.5, population_duration_s=0.5, population_window_s=0.25,
+                      grids={"lqg_mit": ({"gamma": 0.3, "sigma": 0.0}, {"gamma": 1.0, "sigma": 0.0}),
+                             "lqg_lyapunov": ({"gamma": (0.5, 0.5), "sigma": 0.0},)})
+    return run_study(cfg)
+
+
+def test_small_study_has_the_issue_keys_and_consistent_cells(small_study):
+    out = small_study.to_json()
+    assert KEYS["protocol"] <= set(out["protocol"])
+    assert out["protocol"]["tuning_seeds"] == [0] and out["protocol"]["evaluation_seeds"] == [1000, 1001, 1002]
+    assert all(KEYS["cell"] <= set(c) for c in out["cells"])
+    assert all(KEYS["paired"] <= set(p) for p in out["paired"])
+    assert KEYS["lyapunov"] <= set(out["lyapunov"])
+    # 3 scenarios (2 named + population) × 4 controllers; paired: 2 adaptive × 2 fixed baselines × 3
+    assert len(out["cells"]) == 12 and len(out["paired"]) == 12
+    assert {c["n"] for c in out["cells"] if c["scenario"] != "population"} == {3}
+    assert out["lyapunov"]["discrete"] is True and out["lyapunov"]["max_eig"] < 0
+    assert out["lyapunov"]["feedback_gain_change"] > 0  # the state feedback adapted
+    # the chosen MIT gain is one of the grid's, and it is what the evaluation ran
+    assert out["protocol"]["hyperparameters"]["lqg_mit"]["gamma"] in (0.3, 1.0)
+
+
+def test_cells_and_pairs_are_computed_from_the_runs(small_study):
+    r = small_study
+    m = r.runs[("spring_change", "lqg_mit")]
+    b = r.runs[("spring_change", "lqg_kf")]
+    np.testing.assert_array_equal(m.ids, b.ids)
+    c = r.cell("spring_change", "lqg_mit")
+    assert c.rms_error_mm_mean == pytest.approx(1e3 * np.mean(m.rms_error_m), rel=1e-12)
+    assert c.peak_torque_nm_max == pytest.approx(np.max(m.peak_torque_nm), rel=1e-12) and c.peak_torque_nm_max <= 8.0
+    p = next(p for p in r.paired if p.scenario == "spring_change" and p.controller == "lqg_mit"
+             and p.baseline == "lqg_kf")
+    assert p.diff_mm_mean == pytest.approx(1e3 * np.mean(m.rms_error_m - b.rms_error_m), rel=1e-9)
+    assert p.verdict == verdict(*p.diff_ci95)
