@@ -71,6 +71,14 @@ MRAS on `lqg_kf`'s predicted state: feedforward and both state-feedback gains ad
                          "σ (1/s)": r["sigma"], "score": r["score"], "fell back": r["fell_back_fraction"],
                          "runs": r["n_runs"]})
         report.table(rows, digits=3)
+        lines = []
+        for name in sorted({r["controller"] for r in res.tuning.table}):
+            best = min((r for r in res.tuning.table if r["controller"] == name), key=lambda r: r["score"])
+            lines.append(f"`{name}`: best score {best['score']:+.3f} "
+                         + ("(below 0: better than `lqg_kf` on the tuning runs)" if best["score"] < 0 else
+                            "(above 0: no candidate beat `lqg_kf` on the tuning runs; the best is kept, since the "
+                            "law must adapt)"))
+        report.text("Score: mean log(RMS error / lqg_kf's), negative is better. " + "; ".join(lines) + ".")
     report.text("Chosen: " + "; ".join(f"`{n}` {_fmt_h(res.hyperparameters.get(n))}" for n in ADAPTIVE
                                           if n in cfg.controllers) + ".")
 
@@ -114,6 +122,7 @@ MRAS on `lqg_kf`'s predicted state: feedforward and both state-feedback gains ad
         ax.errorbar(x - 0.4 + width * (j + 0.5), m, yerr=[m - lo, hi - m], fmt=MARKERS[ctl], ms=4, capsize=2,
                     color=COLORS[ctl], label=ctl, lw=1)
     ax.set_xticks(x, [s.replace("_", " ") for s in scen_all], fontsize=8)
+    ax.set_xlabel("scenario (named: evaluation seeds; population: held-out plants)")
     ax.set_ylabel("RMS tracking error (mm), mean and 95 % CI")
     ax.set_ylim(bottom=0)
     ax.legend(fontsize=7, loc="upper left", bbox_to_anchor=(1.01, 1.0))
@@ -124,8 +133,10 @@ MRAS on `lqg_kf`'s predicted state: feedforward and both state-feedback gains ad
     fig, ax = figure(width_in=8.0, height_in=4.2)
     for ctl in ctrls:
         e = np.sort(1e3 * res.runs[("population", ctl)].rms_error_m)
-        ax.step(e, np.arange(1, e.size + 1) / e.size, where="post", color=COLORS[ctl], label=ctl, lw=1.2)
-    ax.set_xscale("log")
+        # the fixed baselines broad and pale underneath: an adaptive curve on top of one stays visible
+        wide = ctl in FIXED
+        ax.step(e, np.arange(1, e.size + 1) / e.size, where="post", color=COLORS[ctl], label=ctl,
+                lw=3.0 if wide else 1.1, alpha=0.45 if wide else 1.0, zorder=1 if wide else 2)
     ax.set_xlabel("RMS tracking error on a held-out plant (mm)")
     ax.set_ylabel("fraction of plants with error ≤ x")
     ax.legend(fontsize=7, loc="upper left", bbox_to_anchor=(1.01, 1.0))
@@ -142,8 +153,15 @@ MRAS on `lqg_kf`'s predicted state: feedforward and both state-feedback gains ad
     for ctl in ("lqg_kf", "lqg_mit", "lqg_lyapunov", "self_tuning_lqg"):
         _, sim, c = run_group(ctl, plants, design_p, sc_seed, duration_s=cfg.duration_s, window_s=cfg.window_s,
                               hyper=res.hyperparameters.get(ctl), keep=True)
-        a1.plot(t, 1e3 * (sim.output("lvdt", measured=False)[0] - sim.r[0]), lw=0.7, color=COLORS[ctl], label=ctl)
-        a2.plot(t, sim.torque_nm[0], lw=0.7, color=COLORS[ctl], label=ctl)
+        wide = ctl == "lqg_kf"  # broad and pale underneath: a controller that fell back to it lies on it
+        style = dict(lw=2.4 if wide else 0.7, alpha=0.45 if wide else 1.0, color=COLORS[ctl])
+        a1.plot(t, 1e3 * (sim.output("lvdt", measured=False)[0] - sim.r[0]), label=ctl, **style)
+        a2.plot(t, sim.torque_nm[0], label=ctl, **style)
+        falls = [e.time_s for e in getattr(c, "log", []) if e.reason.startswith("fallback")]
+        for ax_ in (a1, a2, a3):
+            for tf in falls[:1]:
+                ax_.axvline(tf, color=COLORS[ctl], ls="--", lw=0.8,
+                            label=f"{ctl} falls back ({falls[0]:.2f} s)" if ax_ is a3 else None)
         prim = getattr(c, "primary", None)
         hist = prim.history() if prim is not None and hasattr(prim, "history") else np.zeros((0, 1, 1))
         if ctl == "lqg_mit" and hist.size:
@@ -164,7 +182,8 @@ MRAS on `lqg_kf`'s predicted state: feedforward and both state-feedback gains ad
     a1.set_title(f"spring change, evaluation seed {sc_seed[0]}: designed for 180e3 N/m, run on the 70.6e3 N/m knee",
                  fontsize=9)
     report.figure(fig, "spring_change", "Spring change: tracking error, torque and the adapted gains (relative to "
-                  "their design values) over time.")
+                  "their design values) over time; dashed verticals: the supervisor falls back to lqg_kf (the "
+                  "adaptive law keeps running beside it, so its gains are still drawn).")
 
     # --- the Lyapunov certificate ----------------------------------------------------------------
     cert = res.certificate
@@ -189,9 +208,29 @@ predicted-state error, guarded by the supervisor, not a proof.
                                      for c in ADAPTIVE if c in cfg.controllers}} for s in scen_all])
 
     def listing(kind):
-        items = [f"`{p.controller}` on {p.scenario} ({p.diff_mm_mean:+.3f} mm, CI [{p.diff_ci95[0]:+.3f}, "
-                 f"{p.diff_ci95[1]:+.3f}])" for p in vs if p.verdict == kind]
+        items = []
+        for p in vs:
+            if p.verdict != kind:
+                continue
+            base = res.cell(p.scenario, "lqg_kf").rms_error_mm_mean
+            fb = res.cell(p.scenario, p.controller).fell_back_fraction
+            rel = 100 * p.diff_mm_mean / base
+            items.append(f"`{p.controller}` on {p.scenario} ({p.diff_mm_mean:+.3f} mm = {rel:+.1f} %, "
+                         f"CI [{p.diff_ci95[0]:+.3f}, {p.diff_ci95[1]:+.3f}]"
+                         + (f"; fell back in {100 * fb:.0f} % of the runs" if fb > 0 else "") + ")")
         return "; ".join(items) if items else "nowhere"
+
+    counts = []
+    for c in ADAPTIVE:
+        if c not in cfg.controllers:
+            continue
+        v = [p.verdict for p in vs if p.controller == c]
+        counts.append(f"`{c}` pays in {v.count('pays')}, hurts in {v.count('hurts')}, makes no difference in "
+                      f"{v.count('no difference')} of {len(v)}")
+        big = [p for p in vs if p.controller == c and p.verdict == "pays"
+               and -p.diff_mm_mean >= 0.05 * res.cell(p.scenario, "lqg_kf").rms_error_mm_mean]
+        counts[-1] += (f" (by 5 % or more of `lqg_kf`'s error on {', '.join(p.scenario for p in big)})" if big
+                       else " (nowhere by 5 % or more of `lqg_kf`'s error)")
 
     gentle = []
     for c in ADAPTIVE:
@@ -201,11 +240,14 @@ predicted-state error, guarded by the supervisor, not a proof.
         gentle.append(f"`{c}` {min(ratios):.2f}–{max(ratios):.2f}×")
     fell = {c: max(res.cell(s, c).fell_back_fraction for s in scen_all) for c in ADAPTIVE if c in cfg.controllers}
     report.text(f"""
+Against `lqg_kf` over the {len(scen_all)} evaluation sets: {'; '.join(counts)}.
+
 **Pays** (95 % interval of the paired difference below 0): {listing('pays')}.
 
 **Hurts** (interval above 0): {listing('hurts')}.
 
-**No difference** (interval spans 0): {listing('no difference')}.
+**No difference** (interval spans 0): {listing('no difference')}. A controller that fell back in every run is
+`lqg_kf` itself over the judged window: its difference is exactly 0.
 
 Gentleness, torque-rate RMS relative to `lqg_kf` across the scenarios: {'; '.join(gentle)}. Largest share of runs
 in which the supervisor fell back to `lqg_kf`: {'; '.join(f'`{c}` {100 * v:.0f} %' for c, v in fell.items())}.
@@ -214,7 +256,8 @@ in which the supervisor fell back to `lqg_kf`: {'; '.join(f'`{c}` {100 * v:.0f} 
         report.text("Warnings: " + " ".join(f"warning: {w}." for w in res.warnings))
 
     out = res.to_json()
-    out["stability"] = {"n_runs": n_runs, "unstable": [{"scenario": s, "controller": c, "n": k} for s, c, k in unstable],
+    out["stability"] = {"n_runs": n_runs,
+                        "unstable": [{"scenario": s, "controller": c, "n": k} for s, c, k in unstable],
                         "peak_torque_nm_max": peak}
     report.results.update(out)
 

@@ -106,7 +106,7 @@ def test_bad_scenario_files_are_one_line_errors_naming_the_file(tmp_path, name, 
 # --- controllers -----------------------------------------------------------------------------------
 
 def test_unknown_controller_lists_the_registry():
-    with pytest.raises(WorkbenchError, match=r"unknown controller 'fuzzy' \(available: lqg, pid, lqg_mit, "
+    with pytest.raises(WorkbenchError, match=r"unknown controller 'fuzzy' \(available: lqg, lqg_kf, pid, lqg_mit, "
                                              r"lqg_lyapunov, self_tuning_lqg\)"):
         make_controller("fuzzy")
 

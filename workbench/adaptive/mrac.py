@@ -82,7 +82,7 @@ import scipy.linalg
 from ..control.lqg import LqgDesign, _zoh
 from ..control.lqg_kf import DEFAULT_PROCESS_TORQUE_NM, KalmanLqgController, kalman_design
 from ..params import KneeParams
-from .laws import Robustness, integrate, lyapunov_rate, mit_rate
+from .laws import Robustness, integrate, mit_rate
 
 __all__ = ["MitFeedforwardGain", "FirstOrderMrac", "KneeMrac"]
 

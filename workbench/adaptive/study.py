@@ -437,7 +437,9 @@ def tune(cfg: StudyConfig) -> TuningResult:
 
 
 def _same(a, b) -> bool:
-    return b is not None and np.allclose(np.atleast_1d(np.asarray(a, dtype=float)), np.atleast_1d(np.asarray(b, dtype=float)))
+    if b is None:
+        return False
+    return bool(np.allclose(np.atleast_1d(np.asarray(a, dtype=float)), np.atleast_1d(np.asarray(b, dtype=float))))
 
 
 # --- the certificate ---------------------------------------------------------------------------
