@@ -92,15 +92,18 @@ MRAS on `lqg_kf`'s predicted state: feedforward and both state-feedback gains ad
                    "interventions": c.interventions_mean, "fell back": c.fell_back_fraction,
                    "stable": c.stable_fraction} for c in res.cells], digits=3)
     n_runs = sum(c.n for c in res.cells)
-    unstable = [(c.scenario, c.controller, round((1 - c.stable_fraction) * c.n)) for c in res.cells
-                if c.stable_fraction < 1]
+    unstable = [(c.scenario, c.controller, round((1 - c.stable_fraction) * c.n), c.unstable_with_fallback_in_window)
+                for c in res.cells if c.stable_fraction < 1]
     peak = max(c.peak_torque_nm_max for c in res.cells)
     report.text(
         f"LQR cost: Σ (e_θ² + 10e-3·τ²)·dt over the judged window, e_θ the LVDT error expressed as motor angle "
         f"(rad), τ in N·m. Interventions: the supervisor's torque/rate clips and fallbacks per run. "
         f"Largest peak torque in all {n_runs} runs: {peak:.2f} N·m (limit 8). "
-        + ("Unstable runs (the tracking metrics' test): "
-           + "; ".join(f"{ctl} on {sc}: {k}" for sc, ctl, k in unstable) + "." if unstable
+        + ("Runs failing the stability test (finite, bounded, torque at its limit under half the window, envelope not "
+           "growing by more than 20 % within the window): "
+           + "; ".join(f"{ctl} on {sc}: {k}" + (f" ({f} with the supervisor falling back inside the judged window, "
+                                                  "where the error steps up to lqg_kf's level)" if f else "")
+                       for sc, ctl, k, f in unstable) + "." if unstable
            else "Every run passed the stability test."))
 
     # --- paired differences -------------------------------------------------------------------
@@ -257,7 +260,8 @@ in which the supervisor fell back to `lqg_kf`: {'; '.join(f'`{c}` {100 * v:.0f} 
 
     out = res.to_json()
     out["stability"] = {"n_runs": n_runs,
-                        "unstable": [{"scenario": s, "controller": c, "n": k} for s, c, k in unstable],
+                        "unstable": [{"scenario": s, "controller": c, "n": k, "fallback_in_window": f}
+                                     for s, c, k, f in unstable],
                         "peak_torque_nm_max": peak}
     report.results.update(out)
 

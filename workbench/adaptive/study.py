@@ -143,6 +143,7 @@ class RunMetrics:
     interventions: np.ndarray
     fell_back: np.ndarray
     stable: np.ndarray
+    fallback_time_s: np.ndarray  # first fallback of the supervisor (s), NaN if none
 
     def take(self, sel) -> "RunMetrics":
         return dataclasses.replace(self, **{f.name: getattr(self, f.name)[sel] for f in dataclasses.fields(self)
@@ -182,12 +183,17 @@ def run_group(name: str, plants: Sequence[KneeParams], design_p: KneeParams, ids
     q11, r_w = float(REPORT_WEIGHTS["q"][0, 0]), float(REPORT_WEIGHTS["r"])
     cost = np.sum(q11 * e_theta**2 + r_w * res.torque_nm[:, -n:] ** 2, axis=1) * DT_S
     sup = isinstance(ctrl, Supervisor)
+    t_fall = np.full(len(ids), np.nan)
+    if sup:
+        for ev in reversed(ctrl.log):
+            if ev.reason.startswith("fallback"):
+                t_fall[ev.scenario] = ev.time_s
     out = RunMetrics(
         controller=name, ids=ids, rms_error_m=m.rms_error_m, peak_torque_nm=m.peak_torque_nm,
         torque_rate_rms_nm_per_s=m.torque_rate_rms_nm_per_s, lqr_cost=cost,
         interventions=np.asarray(ctrl.interventions, dtype=float) if sup else np.zeros(len(ids)),
         fell_back=np.asarray(ctrl.fallen, dtype=bool) if sup else np.zeros(len(ids), dtype=bool),
-        stable=m.stable & (res.fault_step < 0))
+        stable=m.stable & (res.fault_step < 0), fallback_time_s=t_fall)
     return (out, res, ctrl) if keep else out
 
 
@@ -268,6 +274,7 @@ class Cell:
     interventions_mean: float
     fell_back_fraction: float
     stable_fraction: float
+    unstable_with_fallback_in_window: int  # unstable runs whose supervisor fell back inside the judged window
 
 
 @dataclass(frozen=True)
@@ -349,7 +356,7 @@ class StudyResult:
         }
 
 
-def _cell(scen: str, m: RunMetrics) -> Cell:
+def _cell(scen: str, m: RunMetrics, window_start_s: float) -> Cell:
     e = mean_ci(1e3 * m.rms_error_m)
     pk = mean_ci(m.peak_torque_nm)
     tr = mean_ci(m.torque_rate_rms_nm_per_s)
@@ -359,7 +366,8 @@ def _cell(scen: str, m: RunMetrics) -> Cell:
                 peak_torque_nm_mean=pk[0], peak_torque_nm_ci95=(pk[1], pk[2]), torque_rate_rms_mean=tr[0],
                 torque_rate_rms_ci95=(tr[1], tr[2]), lqr_cost_mean=lc[0], lqr_cost_ci95=(lc[1], lc[2]),
                 interventions_mean=float(np.mean(m.interventions)), fell_back_fraction=float(np.mean(m.fell_back)),
-                stable_fraction=float(np.mean(m.stable)))
+                stable_fraction=float(np.mean(m.stable)),
+                unstable_with_fallback_in_window=int(np.sum(~m.stable & (m.fallback_time_s >= window_start_s))))
 
 
 # --- tuning ------------------------------------------------------------------------------------
@@ -483,7 +491,9 @@ def run_study(cfg: StudyConfig = StudyConfig()) -> StudyResult:
         for scen, m in per.items():
             runs[(scen, name)] = m
     scen_all = [*cfg.scenarios, *(["population"] if population else [])]
-    cells = tuple(_cell(s, runs[(s, c)]) for s in scen_all for c in cfg.controllers)
+    start = {s: (cfg.population_duration_s - cfg.population_window_s if s == "population"
+                 else cfg.duration_s - cfg.window_s) for s in scen_all}
+    cells = tuple(_cell(s, runs[(s, c)], start[s]) for s in scen_all for c in cfg.controllers)
     paired = []
     for s in scen_all:
         for c in cfg.controllers:
@@ -512,7 +522,9 @@ def run_study(cfg: StudyConfig = StudyConfig()) -> StudyResult:
         warns.append("the Lyapunov certificate is not negative definite")
     for c in cells:
         if c.stable_fraction < 1:
-            warns.append(f"{c.controller} was unstable in {round((1 - c.stable_fraction) * c.n)} of {c.n} runs "
-                         f"on {c.scenario}")
+            k = round((1 - c.stable_fraction) * c.n)
+            warns.append(f"{c.controller} failed the stability test in {k} of {c.n} runs on {c.scenario}"
+                         + (f" ({c.unstable_with_fallback_in_window} of them with the supervisor falling back inside "
+                            "the judged window)" if c.unstable_with_fallback_in_window else ""))
     return StudyResult(config=cfg, hyperparameters=hyper, tuning=tuning, cells=cells, paired=tuple(paired),
                        certificate=cert, runs=runs, warnings=tuple(warns))
