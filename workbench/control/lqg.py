@@ -22,9 +22,12 @@ runs; the 7 ms delay is handled explicitly with ``delay_compensation``:
   buffered commands before the feedback (a Smith-predictor-like compensation).
 
 The estimator stays the report's continuous design, discretised with y held: it is the
-report's LQG, reproduced. It is not the exact discrete observer of the sampled plant (on
-an exact noise-free plant its predicted state misses x[k+7] by about 1-2 %); the exact
-discrete Kalman filter is :mod:`.lqg_kf` (``lqg_kf``).
+report's LQG, reproduced. It is not the exact discrete observer of the sampled plant; with
+the report's Rn it barely uses y and so runs the exact model (its prediction of x[k+7] is
+right to 1e-7 on an exact noise-free plant), but with a sensor-trusting Rn = 1e-10 the held-y
+approximation misses x[k+7] by 0.6 % (angle) and 2.4 % (velocity)
+(``tests/control/test_lqg_kf.py``). The exact discrete Kalman filter is :mod:`.lqg_kf`
+(``lqg_kf``), the baseline that trusts the LVDT.
 
 The estimator is always fed the *limited* command (the torque the drive can give),
 so a saturated actuator does not wind the estimate up; on the reference path the
