@@ -112,7 +112,7 @@ def test_bad_scenario_files_are_one_line_errors_naming_the_file(tmp_path, name, 
 # --- controllers -----------------------------------------------------------------------------------
 
 def test_unknown_controller_lists_the_registry():
-    with pytest.raises(WorkbenchError, match=r"unknown controller 'fuzzy' \(available: lqg, pid, lqg_mit, "
+    with pytest.raises(WorkbenchError, match=r"unknown controller 'fuzzy' \(available: lqg, lqg_kf, pid, lqg_mit, "
                                              r"lqg_lyapunov, self_tuning_lqg\)"):
         make_controller("fuzzy")
 
@@ -236,7 +236,7 @@ def test_cli_sweep_writes_rows_and_refuses_overwrite(capsys, tmp_path):
 
 
 @pytest.mark.parametrize("extra, fragment", [
-    (["--controller", "fuzzy"], "unknown controller 'fuzzy' (available: lqg, pid, lqg_mit, lqg_lyapunov, "
+    (["--controller", "fuzzy"], "unknown controller 'fuzzy' (available: lqg, lqg_kf, pid, lqg_mit, lqg_lyapunov, "
                                 "self_tuning_lqg)"),
     (["--scheduler", "tcp://127.0.0.1:1"], "--scheduler needs --executor dask"),
     (["--executor", "threads"], "invalid choice"),
