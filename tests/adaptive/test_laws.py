@@ -84,3 +84,19 @@ def test_projection_clips_to_per_parameter_bounds():
 def test_bad_robustness_options_are_refused(kwargs):
     with pytest.raises(ValueError):
         Robustness(**kwargs)
+
+
+def test_normalised_mit_default_alpha_is_one():
+    # θ' = −γ e φ / (1 + φᵀφ) with the default α = 1
+    np.testing.assert_allclose(mit_rate(E, PHI, gamma=1.0, normalised=True),
+                               -E[:, None] * PHI / (1.0 + np.sum(PHI**2, axis=1))[:, None], rtol=1e-15)
+
+
+def test_freezing_and_the_dead_zone_combine():
+    # a sample adapts only when it is outside the dead zone AND not frozen
+    rob = Robustness(dead_zone=0.1)
+    error = np.array([0.05, 0.05, 0.5, 0.5])
+    frozen = np.array([False, True, False, True])
+    out = integrate(np.zeros((4, 1)), np.ones((4, 1)), dt_s=1.0, error=error, robustness=rob,
+                    theta0=np.zeros((4, 1)), frozen=frozen)
+    np.testing.assert_array_equal(out[:, 0], [0.0, 0.0, 1.0, 0.0])
