@@ -40,7 +40,7 @@ from collections.abc import Callable
 
 import numpy as np
 
-__all__ = ["WindowedInformation", "ExcitationMonitor"]
+__all__ = ["WindowedInformation", "ExcitationMonitor", "InformationMonitor"]
 
 # Eigenvalue ratio below which the (diagonally normalised) information matrix counts
 # as singular: the data then span fewer directions than there are parameters.
@@ -262,6 +262,66 @@ class ExcitationMonitor:
             return self._set(math.inf)
         cov_rel = cov / np.outer(scale, scale)
         self.window_theta = theta
+        self.relative_std = np.sqrt(np.clip(np.diag(cov_rel), 0.0, None))
+        return self._set(math.sqrt(max(float(np.linalg.eigvalsh(cov_rel)[-1]), 0.0)))
+
+    def _set(self, level: float) -> float:
+        self.level = level
+        self.excited = level <= self.threshold
+        if not math.isfinite(level):
+            self.relative_std = np.full(self.combinations.shape[0], math.inf)
+        return level
+
+
+class InformationMonitor:
+    """"Excited or not" from the covariance an estimator's own memory gives its parameters.
+
+    For estimators that keep their information themselves (the instrumental-variable
+    bank, :class:`~workbench.online.iv.BlockIv`): each :meth:`assess` takes the
+    sandwich covariance of θ over the estimator's memory (the noise is in it, through
+    the residuals' score: information is judged *relative to the noise*, not by the
+    signals' amplitude), the window fit's residual mean square and whether the
+    instruments span every direction. As :class:`ExcitationMonitor`, the noise level
+    is a floor that follows a falling residual at once and a rising one only over
+    ``noise_window_factor`` memories, so that the model error of a window straddling a
+    plant change does not read as lack of information; the covariance is scaled down
+    by ``floor / residual``.
+
+    The level is ``√λ_max`` of the covariance of ``ψ = Tθ``, each combination relative
+    to ``|S θ_ref|``: the relative standard error of the worst-determined combination;
+    ``excited`` is ``level <= threshold``.
+    """
+
+    def __init__(self, *, combinations, scale_combinations, reference_theta, threshold: float, check_every: int,
+                 window_samples: float, noise_window_factor: float = 10.0):
+        if not (isinstance(threshold, (int, float, np.floating)) and threshold > 0):
+            raise ValueError(f"threshold must be > 0, got {threshold!r}")
+        self.combinations = np.asarray(combinations, dtype=float)
+        self.scale_combinations = np.asarray(scale_combinations, dtype=float)
+        self.reference_theta = np.asarray(reference_theta, dtype=float)
+        self.threshold = float(threshold)
+        self.window_samples = float(window_samples)
+        self._noise_gain = min(1.0, check_every / (noise_window_factor * self.window_samples))
+        self.noise_variance = math.nan  # the tracked floor of the residual mean square (units of the target²)
+        self.level = math.inf
+        self.excited = False
+        self.relative_std = np.full(self.combinations.shape[0], math.inf)
+
+    def assess(self, covariance: np.ndarray, residual_ms: float, *, spans: bool) -> float:
+        """Set and return :attr:`level` from θ's covariance over the memory (see the class docstring)."""
+        if not spans or not (math.isfinite(residual_ms) and residual_ms > 0):
+            return self._set(math.inf)
+        if not math.isfinite(self.noise_variance) or residual_ms < self.noise_variance:
+            self.noise_variance = residual_ms
+        else:
+            self.noise_variance *= (residual_ms / self.noise_variance) ** self._noise_gain
+        factor = min(1.0, self.noise_variance / residual_ms)
+        t = self.combinations
+        cov = factor * (t @ covariance @ t.T)
+        scale = np.abs(self.scale_combinations @ self.reference_theta)
+        cov_rel = cov / np.outer(scale, scale)
+        if not np.all(np.isfinite(cov_rel)):
+            return self._set(math.inf)
         self.relative_std = np.sqrt(np.clip(np.diag(cov_rel), 0.0, None))
         return self._set(math.sqrt(max(float(np.linalg.eigvalsh(cov_rel)[-1]), 0.0)))
 

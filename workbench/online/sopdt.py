@@ -79,10 +79,22 @@ import scipy.signal
 
 from ..errors import FitError
 from ..params import REPORT_SOPDT, KneeParams, Sopdt, retuned_build
-from .monitor import ExcitationMonitor, WindowedInformation
+from .iv import BlockIv
+from .monitor import ExcitationMonitor, InformationMonitor, WindowedInformation
 from .rls import SCHEMES, RlsBank
 
-__all__ = ["SopdtEstimate", "StartScales", "OnlineSopdt", "start_scales", "discrete_to_sopdt", "sopdt_to_regression", "to_physical"]
+__all__ = ["SopdtEstimate", "StartScales", "OnlineSopdt", "ESTIMATORS", "start_scales", "discrete_to_sopdt",
+           "sopdt_to_regression", "to_physical"]
+
+#: ``estimator=`` of :class:`OnlineSopdt`: ``rls`` the equation-error RLS bank (biased by output noise),
+#: ``iv`` the recursive instrumental variables (:mod:`workbench.online.iv`).
+ESTIMATORS = ("rls", "iv")
+#: Memory of the iv estimator by default (samples): the directional RLS's n/(1 − μ) at μ = 0.998.
+IV_MEMORY_SAMPLES = 2500
+#: iv: at a detected change the data before it keep this weight (5 % of a memory, some 125 ms of data).
+IV_RESTART_KEEP = 0.05
+#: Two-sided 95 % normal quantile for the intervals.
+Z95 = 1.959963984540054
 
 _N = 5  # A0, A1, B1, B2, B3
 #: A candidate replaces the best one when its averaged squared prediction error is this much smaller.
@@ -362,7 +374,7 @@ class OnlineSopdt:
     """
 
     def __init__(self, *, dt_s: float, delay_range_s=(0.0, 0.02), forgetting: float | None = None,
-                 scheme: str = "directional", band_hz=(1.0, 60.0), nominal: Sopdt = REPORT_SOPDT,
+                 scheme: str | None = None, estimator: str = "rls", band_hz=(1.0, 60.0), nominal: Sopdt = REPORT_SOPDT,
                  u_scale: float = 1.0, y_scale: float = 1.0, noise_std: float = 1.0,
                  prior_relative_std: float = 10.0, curvature_std: float = 0.5, process_noise: float | None = None,
                  max_trace: float | None = None,
@@ -370,6 +382,18 @@ class OnlineSopdt:
                  selection_window_s: float = 0.5, check_every: int = 20):
         dt = _check_positive("dt_s", dt_s)
         self.dt_s = dt
+        if estimator not in ESTIMATORS:
+            raise ValueError(f"estimator must be one of {', '.join(map(repr, ESTIMATORS))}, got {estimator!r}")
+        self.estimator = estimator
+        if estimator == "iv":
+            if scheme is not None:
+                raise ValueError("scheme applies to estimator 'rls' (iv forgets exponentially over its memory)")
+            if process_noise is not None or max_trace is not None:
+                raise ValueError("process_noise and max_trace apply to estimator 'rls'")
+            if excitation_window_s is not None:
+                raise ValueError("excitation_window_s applies to estimator 'rls' (iv judges its own memory)")
+            scheme = "exponential"
+        scheme = "directional" if scheme is None else scheme
         if scheme not in SCHEMES:
             raise ValueError(f"scheme must be one of {', '.join(map(repr, SCHEMES))}, got {scheme!r}")
         try:
@@ -400,7 +424,7 @@ class OnlineSopdt:
         else:
             if process_noise is not None:
                 raise ValueError("process_noise applies to scheme 'kalman' only")
-            lam = 0.998 if forgetting is None else forgetting
+            lam = (0.998 if estimator == "rls" else 1.0 - 1.0 / IV_MEMORY_SAMPLES) if forgetting is None else forgetting
             if scheme == "none":
                 if forgetting is not None:
                     raise ValueError("forgetting does not apply to scheme 'none'")
@@ -430,6 +454,7 @@ class OnlineSopdt:
         self._bank = RlsBank(b, _N, scheme=scheme, initial_covariance=self._prior_cov, theta0=theta_nom / scale,
                              noise_variance=noise * noise,
                              **rls_opts)
+        self._theta_nom_scaled = theta_nom / scale
 
         # the band-pass prefilter, run on plain floats (a few biquads: cheaper than numpy calls)
         if band_hz is None:
@@ -499,6 +524,35 @@ class OnlineSopdt:
         self._best = int(np.argmin(np.abs(self.candidates + 0.5 - nominal.delay_s / dt)))
         self.frozen = True
         self.last_error = math.nan
+        self._x1 = self._x2 = 0.0  # the auxiliary model's simulated (noise-free) filtered output
+        self._oe2 = math.nan  # mean square of the output error y_f − x̂, over the memory
+        self._iv = None
+        if estimator == "iv":
+            self._setup_iv(sel, theta_ref, t, s, excitation_threshold, noise)
+
+    def _setup_iv(self, sel: float, theta_ref, t, s, threshold: float, noise: float) -> None:
+        """The instrumental-variable bank, its monitor and the auxiliary model (estimator ``iv``)."""
+        memory = 1.0 / (1.0 - self.forgetting)
+        self.memory_samples = memory
+        # z = [ζ0, ζ1, φ0, φ1, B1, B2, B3, t]: the instruments replace y by the auxiliary model's x̂
+        self._iv = BlockIv(self.candidates.size, phi_index=[2, 3, 4, 5, 6], zeta_index=[0, 1, 4, 5, 6], width=8,
+                           memory_samples=memory, prior_information=noise * noise * np.linalg.inv(self._prior_cov),
+                           theta0=self._theta_nom_scaled, block=self.check_every, extra_windows=(sel,))
+        self.monitor = InformationMonitor(combinations=t, scale_combinations=s, reference_theta=theta_ref,
+                                          threshold=threshold, check_every=self.check_every, window_samples=memory)
+        self._aux_index = self._best
+        self._aux_theta = [float(v) for v in self._theta_nom_scaled]
+        self._best_theta = list(self._aux_theta)
+        self._gate = False
+        self._oe_gain = 1.0 / memory
+        # white noise of unit variance comes out of the band-pass with variance Σh² (its noise gain)
+        if self._sos:
+            imp = np.zeros(20000)
+            imp[0] = 1.0
+            h = scipy.signal.sosfilt(_bandpass_sos(self.band_hz, self.dt_s), imp)
+            self._noise_gain = float(np.sum(h * h))
+        else:
+            self._noise_gain = 1.0
 
     # --- per sample ------------------------------------------------------------------------
     def _filter(self, x: float, states) -> float:
@@ -526,6 +580,8 @@ class OnlineSopdt:
         yf = self._filter(y, self._zy) if self._sos else y
         L, p = self._hist, self._pos
         e_best = math.nan
+        if self._iv is not None:
+            return self._update_iv(uf, yf, L, p)
         if self._n_seen >= self._warmup:
             y1, y2 = self._y1, self._y2
             phi = self._phi
@@ -556,6 +612,81 @@ class OnlineSopdt:
         self._y2, self._y1 = self._y1, yf
         self.last_error = e_best
         return e_best
+
+    def _update_iv(self, uf: float, yf: float, L: int, p: int) -> float:
+        e_best = math.nan
+        if self._n_seen >= self._warmup:
+            y1, y2, x1, x2 = self._y1, self._y2, self._x1, self._x2
+            iv = self._iv
+            row = iv.row()
+            s0, s1 = self._s0, self._s1
+            row[:, 0] = s0 * x1
+            row[:, 1] = s1 * (x1 - x2)
+            f0, f1 = s0 * y1, s1 * (y1 - y2)
+            row[:, 2] = f0
+            row[:, 3] = f1
+            taps = row[:, 4:7]
+            np.multiply(self._ubuf[self._tap_index[p]], self._tap_scale, out=taps)
+            target = (yf - 2.0 * y1 + y2) * self._inv_dt2
+            row[:, 7] = target
+            tb = taps[self._best].tolist()
+            th = self._best_theta
+            e_best = target - (th[0] * f0 + th[1] * f1 + th[2] * tb[0] + th[3] * tb[1] + th[4] * tb[2])
+            # the auxiliary model one step on: x̂ = 2x̂₁ − x̂₂ + dt²·(ζᵀθ_aux), from the filtered input
+            ta = tb if self._aux_index == self._best else taps[self._aux_index].tolist()
+            ax = self._aux_theta
+            x = 2.0 * x1 - x2 + (ax[0] * s0 * x1 + ax[1] * s1 * (x1 - x2) + ax[2] * ta[0] + ax[3] * ta[1]
+                                 + ax[4] * ta[2]) / self._inv_dt2
+            self._x2, self._x1 = x1, x
+            d = yf - x
+            oe = self._oe2
+            self._oe2 = d * d if oe != oe else oe + self._oe_gain * (d * d - oe)
+            self.frozen = not self._gate
+            self._n_seen += 1
+            if iv.push():
+                self._fold_iv()
+        else:
+            self._n_seen += 1
+            self._x2, self._x1 = self._x1, yf  # start the auxiliary model on the measured output
+        self._ubuf[p] = uf
+        self._ubuf[p + L] = uf
+        self._pos = (p + 1) % L
+        self._y2, self._y1 = self._y1, yf
+        self.last_error = e_best
+        return e_best
+
+    def _fold_iv(self) -> None:
+        """Every ``check_every`` samples: fold the block in, re-rank, refresh the auxiliary model, re-assess."""
+        iv = self._iv
+        iv.fold(update=self._gate)
+        # The candidate: the one whose window holds its own delay estimate. Residuals do not rank
+        # the candidates under output noise (the least-squares ones are mostly noise and biased, an
+        # IV fit does not minimise its residual), so the best candidate walks to ⌊delay⌋ of its
+        # estimate, one candidate per block, and falls back on the smallest IV residual over the
+        # memory when its model does not map to a continuous one.
+        res = iv.window_residuals()
+        self._residuals = res
+        if self._gate and iv.n_updates:
+            i = self._best
+            mapped = discrete_to_sopdt(iv.theta[i] * self._scale, int(self.candidates[i]), dt_s=self.dt_s)
+            if mapped[4]:
+                j = int(np.clip(math.floor(mapped[3]), self.candidates[0], self.candidates[-1]) - self.candidates[0])
+                self._best = i + int(np.sign(j - i))
+            else:
+                self._best = int(np.argmin(res))
+        i = self._best
+        self._best_theta = iv.theta[i].tolist()
+        if iv.n_updates:
+            # the auxiliary model follows the reported model (the candidate whose window holds the
+            # delay) while it is a stable one
+            est = self.estimate()
+            if est.valid and est.a1 > 0:
+                j = int(est.candidate - self.candidates[0])
+                self._aux_index, self._aux_theta = j, iv.theta[j].tolist()
+        if iv.window_weight > _N + 1:
+            self.monitor.assess(iv.covariance(i, window=True), iv.residual_mean_square(i, window=True),
+                                spans=iv.instrument_rank_ok(i))
+        self._gate = not (self.freeze and not self.monitor.excited)
 
     def _rank(self) -> None:
         """Re-rank the candidates by their windowed least-squares residual (every ``check_every`` samples).
@@ -590,13 +721,17 @@ class OnlineSopdt:
         estimate for a few memories). The curvature direction is left alone.
         """
         rel = _check_positive("relative_std", relative_std)
+        if self._iv is not None:
+            # iv: the old data weigh IV_RESTART_KEEP of a memory (the prior's information stays as it is)
+            self._iv.restart(IV_RESTART_KEEP)
+            return
         self._bank.restart(rel * rel * self._restart_shape, add=True)
 
     # --- read-out ----------------------------------------------------------------------------
     @property
     def n_updates(self) -> int:
         """Samples that updated the bank (frozen samples not counted)."""
-        return self._bank.n_updates
+        return self._bank.n_updates if self._iv is None else self._iv.n_updates
 
     @property
     def best_candidate(self) -> int:
@@ -615,7 +750,59 @@ class OnlineSopdt:
 
     def candidate_theta(self, index: int) -> np.ndarray:
         """Regression parameters [A0, A1, B1, B2, B3] of bank entry ``index`` (taps for u/u_scale → y/y_scale)."""
-        return self._bank._theta[index] * self._scale
+        th = self._bank._theta[index] if self._iv is None else self._iv.theta[index]
+        return th * self._scale
+
+    @property
+    def output_noise_std(self) -> float:
+        """The output noise's standard deviation, white-equivalent, in the units of y (iv; NaN before any update).
+
+        From the auxiliary model's output error ``y_f − x̂`` (band-passed output minus the
+        current model's simulation of it) over the memory, divided by the band-pass's
+        noise gain √Σh²: the standard deviation of a white sensor noise that would give
+        it. It holds model error too, so it is an upper bound while the model is wrong.
+        """
+        if self._iv is None or not self.n_updates or not self._oe2 == self._oe2:
+            return math.nan
+        return math.sqrt(self._oe2 / self._noise_gain) * self.y_scale
+
+    @property
+    def output_noise_band_std(self) -> float:
+        """RMS of the output error ``y_f − x̂`` in the band-pass (units of y; iv; NaN before any update)."""
+        if self._iv is None or not self.n_updates or not self._oe2 == self._oe2:
+            return math.nan
+        return math.sqrt(self._oe2) * self.y_scale
+
+    def _continuous(self, theta_scaled, m: int) -> np.ndarray:
+        b0, a1, a0, delay, _ = discrete_to_sopdt(theta_scaled * self._scale, m, dt_s=self.dt_s)
+        return np.array([b0 * self._b0_unit, a1, a0, delay * self.dt_s])
+
+    def intervals(self) -> dict[str, float]:
+        """Half-widths of 95 % intervals of ``b0``, ``a1``, ``a0``, ``delay_s`` (iv; NaN for rls or before updates).
+
+        The sandwich covariance of the reported candidate's regression parameters over
+        the memory (:class:`~workbench.online.iv.BlockIv`: scaled by the residuals, so by
+        the noise), mapped to the continuous parameters by the Jacobian of
+        :func:`discrete_to_sopdt` (central differences), times 1.96.
+        """
+        keys = ("b0", "a1", "a0", "delay_s")
+        nan = {k: math.nan for k in keys}
+        if self._iv is None or not self.n_updates:
+            return nan
+        est = self.estimate()
+        if not est.valid:
+            return nan
+        j = int(est.candidate - self.candidates[0])
+        th = self._iv.theta[j]
+        cov = self._iv.covariance(j)
+        jac = np.empty((4, _N))
+        for i in range(_N):
+            h = 1e-6 * (1.0 + abs(th[i]))
+            e = np.zeros(_N)
+            e[i] = h
+            jac[:, i] = (self._continuous(th + e, est.candidate) - self._continuous(th - e, est.candidate)) / (2 * h)
+        var = np.einsum("ij,jk,ik->i", jac, cov, jac)
+        return {k: (Z95 * math.sqrt(v) if v >= 0 and math.isfinite(v) else math.nan) for k, v in zip(keys, var)}
 
     def estimate(self) -> SopdtEstimate:
         """The current continuous model and delay (see the module docstring for which candidate)."""
