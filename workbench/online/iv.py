@@ -23,16 +23,21 @@ machinery of :mod:`workbench.online.rls` does not apply), and the prior, the
 freezing and a restart after a change are exact matrix operations. The estimate is
 held between folds (``block`` samples, 20 ms by default).
 
-**Covariance** (for intervals and the excitation monitor). IV's sandwich
+**Covariance** (for intervals; the excitation monitor's variant below). IV's sandwich
 ``cov θ = A⁻¹ S A⁻ᵀ``, ``A = Σ λ ζφᵀ + Π``, with ``S`` the covariance of the score
 ``Σ λ ζ e``. The equation errors are far from white (a band-passed output noise
 passed through A(q), which amplifies its high frequencies), so S is not σ²·Σζζᵀ (that
 would overstate the variance many times over, since the instruments live at the
 excitation's low frequencies); it is estimated by batch means: per block the score
-``g = Σ_block ζ (t − φᵀθ)`` (exactly, from the block's moments), ``S ← λ^(2·block) S +
-g gᵀ`` (the squared weights of a weighted sum), consistent while the errors'
+``g = Σ_block ζ (t − φᵀθ)`` (exactly, from the block's moments), ``S = Σ λ^(2·age) g gᵀ``
+(the squared weights of a weighted sum), kept as moments quadratic in θ so that S is
+evaluated at the current θ, consistent while the errors'
 correlation time is short against the block (Newey & West style; here a few samples
-against 20).
+against 20). For the excitation monitor the always-updated window keeps its score with
+the weights once, ``S₁ = Σ λ^age g gᵀ``: ``A⁻¹ S₁ A⁻ᵀ`` is the covariance a batch
+of the memory's length would have (twice the weighted estimator's in steady state) and,
+unlike the sandwich, it grows when the excitation stops (information and score would
+otherwise fade together).
 """
 
 from __future__ import annotations
@@ -92,8 +97,14 @@ class BlockIv:
         self.window = np.zeros((b, w, w))
         self.weight = 0.0
         self.window_weight = 0.0
-        self.score = np.zeros((b, n, n))  # S of the estimator
-        self.window_score = np.zeros((b, n, n))  # S of the window's own fit
+        # The score's moments, so that S can be evaluated at the current θ (not summed with the θ of
+        # each block's time, which would keep the start-up's and a change's model error in it for a
+        # memory): per block Ď = [c, −D] (g = Ď·[1, θ]), H = Σ w Ď ⊗ Ď, S(θ) = H contracted twice with [1, θ].
+        self.score_moments = np.zeros((b, n, n + 1, n, n + 1))
+        # the window's score with the weights once (not squared): A⁻¹ S₁ A⁻ᵀ is then the covariance
+        # the memory's information gives, σ²(Σλ ζφᵀ)⁻¹-like, which grows when the data stop
+        # (the estimator's own sandwich would not: its information and score fade together)
+        self.window_score_moments = np.zeros((b, n, n + 1, n, n + 1))
         self.extra = [np.zeros((b, w, w)) for _ in extra_windows]
         self._extra_decay = [(1.0 - 1.0 / float(m)) ** self.block for m in extra_windows]
         self.extra_weight = [0.0 for _ in extra_windows]
@@ -122,11 +133,17 @@ class BlockIv:
         rhs = m[:, self.zeta_index, self._t] + self._prior_rhs
         return np.linalg.solve(a, rhs[:, :, None])[:, :, 0]
 
-    def _score(self, mb: np.ndarray, theta: np.ndarray) -> np.ndarray:
-        """The block's score g = Σ ζ (t − φᵀθ), (B, n), from its moments."""
-        c = mb[:, self.zeta_index, self._t]
-        d = mb[:, self._zi, self._pi]
-        return c - np.einsum("bij,bj->bi", d, theta)
+    def _score_outer(self, mb: np.ndarray) -> np.ndarray:
+        """Ď ⊗ Ď of the block, with the block's score g = Σ ζ (t − φᵀθ) = Ď·[1, θ]."""
+        dd = np.empty((self.n_sets, self.n_params, self.n_params + 1))
+        dd[:, :, 0] = mb[:, self.zeta_index, self._t]
+        dd[:, :, 1:] = -mb[:, self._zi, self._pi]
+        return np.einsum("bij,bkl->bijkl", dd, dd)
+
+    @staticmethod
+    def _score_at(h: np.ndarray, theta: np.ndarray) -> np.ndarray:
+        th = np.concatenate([[1.0], theta])
+        return np.einsum("ijkl,j,l->ik", h, th, th)
 
     def fold(self, *, update: bool) -> np.ndarray:
         """Fold the buffered samples in; ``update=False`` freezes the estimator (the window still moves).
@@ -142,9 +159,9 @@ class BlockIv:
         self.window *= dec
         self.window += mb
         self.window_weight = dec * self.window_weight + k
-        g = self._score(mb, self.window_theta)
-        self.window_score *= dec2
-        self.window_score += g[:, :, None] * g[:, None, :]
+        outer = self._score_outer(mb)
+        self.window_score_moments *= dec
+        self.window_score_moments += outer
         self.window_theta = self._solve(self.window)
         for i, (acc, d) in enumerate(zip(self.extra, self._extra_decay)):
             dd = d if k == self.block else d ** (k / self.block)
@@ -155,9 +172,8 @@ class BlockIv:
             self.moments *= dec
             self.moments += mb
             self.weight = dec * self.weight + k
-            g = self._score(mb, self.theta)
-            self.score *= dec2
-            self.score += g[:, :, None] * g[:, None, :]
+            self.score_moments *= dec2
+            self.score_moments += outer
             self.theta = self._solve(self.moments)
             self.n_updates += k
         self.fill = 0
@@ -171,15 +187,16 @@ class BlockIv:
         """
         self.moments *= keep
         self.weight *= keep
-        self.score *= keep * keep
+        self.score_moments *= keep * keep
 
     # --- read-out --------------------------------------------------------------------------
     def covariance(self, index: int, *, window: bool = False) -> np.ndarray:
         """Sandwich covariance ``A⁻¹ S A⁻ᵀ`` of set ``index``'s θ (of the estimator, or of the window's fit)."""
-        m, s = (self.window, self.window_score) if window else (self.moments, self.score)
+        m, h, th = (self.window, self.window_score_moments, self.window_theta) if window else \
+            (self.moments, self.score_moments, self.theta)
         a = m[index][self._zi, self._pi] + self.prior
         ai = np.linalg.inv(a)
-        c = ai @ s[index] @ ai.T
+        c = ai @ self._score_at(h[index], th[index]) @ ai.T
         return 0.5 * (c + c.T)
 
     def residual_mean_square(self, index: int, *, window: bool = True) -> float:

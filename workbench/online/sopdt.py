@@ -93,6 +93,12 @@ ESTIMATORS = ("rls", "iv")
 IV_MEMORY_SAMPLES = 2500
 #: iv: at a detected change the data before it keep this weight (5 % of a memory, some 125 ms of data).
 IV_RESTART_KEEP = 0.05
+#: iv: the largest relative standard error of a0, a1 and the tap sum over the memory still called excited.
+IV_EXCITATION_THRESHOLD = 0.3
+#: iv: the largest standard error of the delay (samples) over the memory still called excited.
+IV_DELAY_STD_SAMPLES = 1.0
+#: iv: blocks in the window before the monitor judges it (the batch-means score of fewer is no covariance).
+_MIN_BLOCKS = 20
 #: Two-sided 95 % normal quantile for the intervals.
 Z95 = 1.959963984540054
 
@@ -378,7 +384,7 @@ class OnlineSopdt:
                  u_scale: float = 1.0, y_scale: float = 1.0, noise_std: float = 1.0,
                  prior_relative_std: float = 10.0, curvature_std: float = 0.5, process_noise: float | None = None,
                  max_trace: float | None = None,
-                 excitation_window_s: float | None = None, excitation_threshold: float = 0.1, freeze: bool = True,
+                 excitation_window_s: float | None = None, excitation_threshold: float | None = None, freeze: bool = True,
                  selection_window_s: float = 0.5, check_every: int = 20):
         dt = _check_positive("dt_s", dt_s)
         self.dt_s = dt
@@ -514,6 +520,8 @@ class OnlineSopdt:
         # estimate is erratic while it straddles a plant change, and the recursive
         # estimate can be wrong and small, which would freeze it for good.
         theta_ref = theta_nom / scale
+        if excitation_threshold is None:
+            excitation_threshold = 0.1 if estimator == "rls" else IV_EXCITATION_THRESHOLD
         self.monitor = ExcitationMonitor(_N, window_samples=win, threshold=excitation_threshold, check_every=check,
                                          combinations=t, scale_combinations=s,
                                          reference_theta=lambda: theta_ref)
@@ -538,12 +546,17 @@ class OnlineSopdt:
         self._iv = BlockIv(self.candidates.size, phi_index=[2, 3, 4, 5, 6], zeta_index=[0, 1, 4, 5, 6], width=8,
                            memory_samples=memory, prior_information=noise * noise * np.linalg.inv(self._prior_cov),
                            theta0=self._theta_nom_scaled, block=self.check_every, extra_windows=(sel,))
+        # the delay is judged against IV_DELAY_STD_SAMPLES (the bank's spacing is one sample), the
+        # others relative to their size: the delay row's yardstick is scaled to that at the threshold
+        s = s.copy()
+        s[3] *= IV_DELAY_STD_SAMPLES / threshold
         self.monitor = InformationMonitor(combinations=t, scale_combinations=s, reference_theta=theta_ref,
                                           threshold=threshold, check_every=self.check_every, window_samples=memory)
         self._aux_index = self._best
         self._aux_theta = [float(v) for v in self._theta_nom_scaled]
         self._best_theta = list(self._aux_theta)
         self._gate = False
+        self._aux_from_data = False
         self._oe_gain = 1.0 / memory
         # white noise of unit variance comes out of the band-pass with variance Σh² (its noise gain)
         if self._sos:
@@ -640,7 +653,8 @@ class OnlineSopdt:
             self._x2, self._x1 = x1, x
             d = yf - x
             oe = self._oe2
-            self._oe2 = d * d if oe != oe else oe + self._oe_gain * (d * d - oe)
+            if self._aux_from_data:
+                self._oe2 = d * d if oe != oe else oe + self._oe_gain * (d * d - oe)
             self.frozen = not self._gate
             self._n_seen += 1
             if iv.push():
@@ -676,14 +690,23 @@ class OnlineSopdt:
                 self._best = int(np.argmin(res))
         i = self._best
         self._best_theta = iv.theta[i].tolist()
-        if iv.n_updates:
-            # the auxiliary model follows the reported model (the candidate whose window holds the
-            # delay) while it is a stable one
-            est = self.estimate()
-            if est.valid and est.a1 > 0:
-                j = int(est.candidate - self.candidates[0])
-                self._aux_index, self._aux_theta = j, iv.theta[j].tolist()
-        if iv.window_weight > _N + 1:
+        # the auxiliary model follows the reported model (the candidate whose window holds the
+        # delay) while it is a stable one; before the first update the window's own fit (else the
+        # instruments would stay the nominal model's, poor ones, and the monitor would never see
+        # the information that would let the estimator start)
+        theta = iv.theta if (iv.n_updates and self._gate) else iv.window_theta
+        est = self.estimate() if (iv.n_updates and self._gate) else None
+        if est is None:
+            mapped = discrete_to_sopdt(theta[i] * self._scale, int(self.candidates[i]), dt_s=self.dt_s)
+            ok, j = mapped[4] and mapped[1] > 0, i
+        else:
+            ok, j = est.valid and est.a1 > 0, int(est.candidate - self.candidates[0])
+        if ok:
+            if not self._aux_from_data:  # the output error of the nominal model says nothing of the noise
+                self._aux_from_data, self._oe2 = True, math.nan
+            self._aux_index, self._aux_theta = j, theta[j].tolist()
+        # the batch-means score needs many blocks before it is a covariance (one block gives a rank-one S)
+        if iv.window_weight >= _MIN_BLOCKS * self.check_every:
             self.monitor.assess(iv.covariance(i, window=True), iv.residual_mean_square(i, window=True),
                                 spans=iv.instrument_rank_ok(i))
         self._gate = not (self.freeze and not self.monitor.excited)
