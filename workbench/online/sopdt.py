@@ -533,7 +533,6 @@ class OnlineSopdt:
         self.frozen = True
         self.last_error = math.nan
         self._x1 = self._x2 = 0.0  # the auxiliary model's simulated (noise-free) filtered output
-        self._oe2 = math.nan  # mean square of the output error y_f − x̂, over the memory
         self._iv = None
         if estimator == "iv":
             self._setup_iv(sel, theta_ref, t, s, excitation_threshold, noise)
@@ -556,16 +555,10 @@ class OnlineSopdt:
         self._aux_theta = [float(v) for v in self._theta_nom_scaled]
         self._best_theta = list(self._aux_theta)
         self._gate = False
-        self._aux_from_data = False
-        self._oe_gain = 1.0 / memory
-        # white noise of unit variance comes out of the band-pass with variance Σh² (its noise gain)
-        if self._sos:
-            imp = np.zeros(20000)
-            imp[0] = 1.0
-            h = scipy.signal.sosfilt(_bandpass_sos(self.band_hz, self.dt_s), imp)
-            self._noise_gain = float(np.sum(h * h))
-        else:
-            self._noise_gain = 1.0
+        # the band-pass's impulse response, for the noise gain of the equation error
+        imp = np.zeros(int(round(10.0 / self.band_hz[0] / self.dt_s)) if self._sos else 1)
+        imp[0] = 1.0
+        self._bp_impulse = scipy.signal.sosfilt(_bandpass_sos(self.band_hz, self.dt_s), imp) if self._sos else imp
 
     # --- per sample ------------------------------------------------------------------------
     def _filter(self, x: float, states) -> float:
@@ -651,10 +644,6 @@ class OnlineSopdt:
             x = 2.0 * x1 - x2 + (ax[0] * s0 * x1 + ax[1] * s1 * (x1 - x2) + ax[2] * ta[0] + ax[3] * ta[1]
                                  + ax[4] * ta[2]) / self._inv_dt2
             self._x2, self._x1 = x1, x
-            d = yf - x
-            oe = self._oe2
-            if self._aux_from_data:
-                self._oe2 = d * d if oe != oe else oe + self._oe_gain * (d * d - oe)
             self.frozen = not self._gate
             self._n_seen += 1
             if iv.push():
@@ -702,8 +691,6 @@ class OnlineSopdt:
         else:
             ok, j = est.valid and est.a1 > 0, int(est.candidate - self.candidates[0])
         if ok:
-            if not self._aux_from_data:  # the output error of the nominal model says nothing of the noise
-                self._aux_from_data, self._oe2 = True, math.nan
             self._aux_index, self._aux_theta = j, theta[j].tolist()
         # the batch-means score needs many blocks before it is a covariance (one block gives a rank-one S)
         if iv.window_weight >= _MIN_BLOCKS * self.check_every:
@@ -780,21 +767,26 @@ class OnlineSopdt:
     def output_noise_std(self) -> float:
         """The output noise's standard deviation, white-equivalent, in the units of y (iv; NaN before any update).
 
-        From the auxiliary model's output error ``y_f − x̂`` (band-passed output minus the
-        current model's simulation of it) over the memory, divided by the band-pass's
-        noise gain √Σh²: the standard deviation of a white sensor noise that would give
-        it. It holds model error too, so it is an upper bound while the model is wrong.
+        The equation error of the true model is the band-passed output noise through
+        ``A(q) = Δ²/dt² + A1·Δq⁻¹/dt + A0·q⁻¹``, so the mean square residual of the
+        reported candidate's fit over the memory (at its current θ, exact from the
+        moments), divided by the noise gain ``Σ(a ∗ h)²`` of A and the band-pass h
+        together, is the variance of a white sensor noise that would give it. Model
+        error (right after a change, dynamics beyond the SOPDT) counts as noise too.
         """
-        if self._iv is None or not self.n_updates or not self._oe2 == self._oe2:
+        if self._iv is None or not self.n_updates:
             return math.nan
-        return math.sqrt(self._oe2 / self._noise_gain) * self.y_scale
-
-    @property
-    def output_noise_band_std(self) -> float:
-        """RMS of the output error ``y_f − x̂`` in the band-pass (units of y; iv; NaN before any update)."""
-        if self._iv is None or not self.n_updates or not self._oe2 == self._oe2:
+        est = self.estimate()
+        j = int(est.candidate - self.candidates[0])
+        ms = self._iv.residual_mean_square(j, window=True)
+        a0, a1 = (float(v) for v in self._iv.window_theta[j, :2] * self._scale[:2])
+        dt = self.dt_s
+        c = [1.0 / dt**2, -2.0 / dt**2 + a0 + a1 / dt, 1.0 / dt**2 - a1 / dt]
+        g = scipy.signal.lfilter(c, [1.0], self._bp_impulse)
+        gain = float(np.sum(g * g))
+        if not (math.isfinite(ms) and gain > 0):
             return math.nan
-        return math.sqrt(self._oe2) * self.y_scale
+        return math.sqrt(ms / gain) * self.y_scale
 
     def _continuous(self, theta_scaled, m: int) -> np.ndarray:
         b0, a1, a0, delay, _ = discrete_to_sopdt(theta_scaled * self._scale, m, dt_s=self.dt_s)
