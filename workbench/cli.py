@@ -407,7 +407,7 @@ def _cmd_track(args) -> int:
     progress = not args.quiet and rec.n_samples > LONG_RECORD_SAMPLES and sys.stderr.isatty()
     tr = track(rec, model=args.model, forgetting=args.forgetting, stiffness_nm_per_rad=args.stiffness,
                spring_n_per_m=args.spring, input_gain_nm_per_a=args.input_gain, no_stiffness=args.no_stiffness,
-               input_delay_s=args.delay, progress=progress)
+               input_delay_s=args.delay, progress=progress, estimator=args.estimator)
     if not tr.excited_fraction > 0:
         raise FitError("the data never excited the parameters (the excitation monitor froze the estimator "
                        "throughout); nothing was estimated", path=args.data)
@@ -419,6 +419,12 @@ def _cmd_track(args) -> int:
         print(f"scales: u rms {sc.u_rms:.4g}, y rms {sc.y_rms:.4g}"
               + (f" (band-passed {band[0]:g}-{band[1]:g} Hz)" if band else "")
               + f", nominal b0 {sc.b0:.4g} (built-in knee poles and delay) from the first {sc.window_s:g} s")
+    if tr.output_noise_std is not None:
+        y_rms = tr.scales.y_rms if tr.scales is not None else float("nan")
+        print(f"estimator {tr.estimator}; output noise (estimated online, white-equivalent): std "
+              f"{tr.output_noise_std:.4g} ({100 * tr.output_noise_std / y_rms:.2g} % of the band-passed output rms)")
+    elif tr.estimator == "rls":
+        _warn("the rls estimator is biased by output noise and gives no intervals (use --estimator iv)")
     if tr.input_delay_s is not None:
         if tr.delay_source == "estimated":
             how = f"estimated by identify --model physical's delay search on the first {tr.delay_window_s:g} s"
@@ -428,8 +434,13 @@ def _cmd_track(args) -> int:
     units = {"b0": "", "a1": "1/s", "a0": "1/s^2", "delay_s": "s", "mass": "", "damping": "", "coulomb": "",
              "stiffness": "", "offset": ""}
     print("final estimates:")
+    ci = tr.intervals or {}
     for k, v in tr.final.items():
-        print(f"  {k:10s}= {v:.6g} {units.get(k, '')}".rstrip())
+        half = ci.get(f"{k}_ci95")
+        pm = f" ± {half:.2g}" if half is not None and math.isfinite(half) else ""
+        print(f"  {k:10s}= {v:.6g}{pm} {units.get(k, '')}".rstrip())
+    if ci:
+        print("  (± 95 % intervals from the estimator's covariance over its memory, scaled by the noise)")
     if tr.model == "sopdt" and "mass" in tr.final:
         print("  (mass, damping, stiffness in the motor domain: kg·m^2, N·m·s/rad, N·m/rad)")
     changes = ", ".join(f"{t:.3f}" for t in tr.change_times_s) or "none"
@@ -444,6 +455,10 @@ def _cmd_track(args) -> int:
                                  "window_s": tr.scales.window_s}
         if tr.input_delay_s is not None:
             assumed.update(input_delay_s=tr.input_delay_s, delay_source=tr.delay_source)
+        if tr.estimator is not None:
+            assumed["estimator"] = tr.estimator
+        if tr.output_noise_std is not None:
+            assumed.update(output_noise_std=tr.output_noise_std, **dict(tr.intervals or {}))
         files.append((args.json, json_bytes({"model": tr.model, "data": str(args.data), **tr.final,
                                              "change_times_s": list(tr.change_times_s),
                                              "excited_fraction": tr.excited_fraction, **assumed})))
@@ -565,6 +580,9 @@ def build_parser() -> argparse.ArgumentParser:
     known.add_argument("--input-gain", type=_input_gain, default=None, metavar="G",
                        help="known current-to-torque gain, N·m/A (sopdt mapping; physical: scales the input)")
     s.add_argument("--no-stiffness", action="store_true", help="physical model without the K q term (rigid joint)")
+    s.add_argument("--estimator", choices=["iv", "rls"], default=None,
+                   help="sopdt: iv (default; instrumental variables, unbiased under output noise, noise level and "
+                        "95 %% intervals) or rls (equation-error); physical: rls only")
     s.add_argument("--delay", type=float, default=None, metavar="S",
                    help="physical: known delay from the input to the motion, s (default: the sidecar's meta.delay_s, "
                         "else estimated on the first 2 s; sopdt estimates it)")

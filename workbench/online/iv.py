@@ -30,7 +30,9 @@ passed through A(q), which amplifies its high frequencies), so S is not σ²·Σ
 would overstate the variance many times over, since the instruments live at the
 excitation's low frequencies); it is estimated by batch means: per block the score
 ``g = Σ_block ζ (t − φᵀθ)`` (exactly, from the block's moments), ``S = Σ λ^(2·age) g gᵀ``
-(the squared weights of a weighted sum), kept as moments quadratic in θ so that S is
+(the squared weights of a weighted sum) plus the lag-one cross terms of adjacent
+blocks (the equation error is a differenced noise: adjacent block sums are negatively
+correlated), kept as moments quadratic in θ so that S is
 evaluated at the current θ, consistent while the errors'
 correlation time is short against the block (Newey & West style; here a few samples
 against 20). For the excitation monitor the always-updated window keeps its score with
@@ -109,6 +111,7 @@ class BlockIv:
         self._extra_decay = [(1.0 - 1.0 / float(m)) ** self.block for m in extra_windows]
         self.extra_weight = [0.0 for _ in extra_windows]
         self._buf = np.empty((self.block, b, w))
+        self._prev_dd = None
         self.fill = 0
         self.theta = self.theta0.copy()
         self.window_theta = self.theta0.copy()
@@ -134,11 +137,24 @@ class BlockIv:
         return np.linalg.solve(a, rhs[:, :, None])[:, :, 0]
 
     def _score_outer(self, mb: np.ndarray) -> np.ndarray:
-        """Ď ⊗ Ď of the block, with the block's score g = Σ ζ (t − φᵀθ) = Ď·[1, θ]."""
+        """Ď ⊗ Ď of the block plus the lag-one cross terms with the previous block (g = Σ ζ (t − φᵀθ) = Ď·[1, θ]).
+
+        The equation error is a differenced noise, so block sums of adjacent blocks are
+        negatively correlated (the difference telescopes); without the cross terms the
+        batch means overstate the variance several times (measured: 3.5× in std at 10 %
+        output noise).
+        """
         dd = np.empty((self.n_sets, self.n_params, self.n_params + 1))
         dd[:, :, 0] = mb[:, self.zeta_index, self._t]
         dd[:, :, 1:] = -mb[:, self._zi, self._pi]
-        return np.einsum("bij,bkl->bijkl", dd, dd)
+        out = np.einsum("bij,bkl->bijkl", dd, dd)
+        prev = self._prev_dd
+        if prev is not None:
+            cross = np.einsum("bij,bkl->bijkl", dd, prev)
+            out += cross
+            out += cross.transpose(0, 3, 4, 1, 2)
+        self._prev_dd = dd
+        return out
 
     @staticmethod
     def _score_at(h: np.ndarray, theta: np.ndarray) -> np.ndarray:
@@ -196,7 +212,9 @@ class BlockIv:
             (self.moments, self.score_moments, self.theta)
         a = m[index][self._zi, self._pi] + self.prior
         ai = np.linalg.inv(a)
-        c = ai @ self._score_at(h[index], th[index]) @ ai.T
+        sc = self._score_at(h[index], th[index])
+        w, v = np.linalg.eigh(0.5 * (sc + sc.T))  # the truncated lag-one sum need not be PSD: clip
+        c = ai @ ((v * np.clip(w, 0.0, None)) @ v.T) @ ai.T
         return 0.5 * (c + c.T)
 
     def residual_mean_square(self, index: int, *, window: bool = True) -> float:

@@ -56,7 +56,8 @@ from ..data import Record, make_record
 from ..errors import FitError
 from ..params import KneeParams
 from .physical import OnlinePhysical
-from .sopdt import NORMALISED_NOISE_STD, START_WINDOW_S, OnlineSopdt, StartScales, start_scales, to_physical
+from .sopdt import (ESTIMATORS, NORMALISED_NOISE_STD, START_WINDOW_S, OnlineSopdt, StartScales, start_scales,
+                    to_physical)
 
 __all__ = ["CusumDetector", "Tracking", "run_online", "track", "MODELS", "DELAY_SOURCES", "convergence_time"]
 
@@ -179,6 +180,11 @@ class Tracking:
     ``scales`` (sopdt) the start scales the estimator normalised by; ``input_delay_s``
     and ``delay_source`` (physical; one of :data:`DELAY_SOURCES`) the delay used,
     ``delay_window_s`` the start-up window it was estimated on (``estimated`` only).
+    sopdt: ``estimator`` (``iv`` or ``rls``); iv only: ``output_noise_std`` the output
+    noise estimated online at the end (white-equivalent, units of y), ``intervals``
+    the final 95 % half-widths (``<key>_ci95``, also columns of ``estimates``, from
+    :meth:`~workbench.online.sopdt.OnlineSopdt.intervals`) and the diagnostics column
+    ``noise_std`` (the noise estimate at each row).
     """
 
     model: str
@@ -191,6 +197,9 @@ class Tracking:
     every: int
     microseconds_per_sample: float
     scales: StartScales | None = None
+    estimator: str | None = None
+    output_noise_std: float | None = None
+    intervals: Mapping[str, float] | None = None
     input_delay_s: float | None = None
     delay_source: str | None = None
     delay_window_s: float | None = None
@@ -246,6 +255,7 @@ def run_online(estimator, u, y, *, dt_s: float, t0_s: float = 0.0, every: int = 
     ul, yl = u.tolist(), y.tolist()  # plain floats: no numpy scalar per sample
     update = estimator.update
     is_sopdt = isinstance(estimator, OnlineSopdt)
+    with_iv = is_sopdt and estimator.estimator == "iv"
 
     def row(k: int) -> None:
         nonlocal err_sum, err_n
@@ -261,6 +271,10 @@ def run_online(estimator, u, y, *, dt_s: float, t0_s: float = 0.0, every: int = 
             if not mapped_keys and extra:
                 mapped_keys.extend(extra)
             vals.update({kk: extra.get(kk, math.nan) for kk in mapped_keys})
+        if with_iv:
+            ci = estimator.intervals() if est.n_updates else {}
+            vals.update({f"{kk}_ci95": ci.get(kk, math.nan) for kk in ("b0", "a1", "a0", "delay_s")
+                         if keys is None or kk in keys})
         t = t0_s + k * dt_s
         rows.append({"time": t, **vals})
         d = {"time": t, "excited": bool(est.excited), "excitation_level": float(est.excitation_level),
@@ -268,6 +282,8 @@ def run_online(estimator, u, y, *, dt_s: float, t0_s: float = 0.0, every: int = 
              "prediction_error_rms": math.sqrt(err_sum / err_n) if err_n else math.nan}
         if is_sopdt:
             d.update(candidate=est.candidate, delay_samples=est.delay_samples)
+        if with_iv:
+            d["noise_std"] = estimator.output_noise_std
         diag.append(d)
         err_sum, err_n = 0.0, 0
 
@@ -306,13 +322,20 @@ def run_online(estimator, u, y, *, dt_s: float, t0_s: float = 0.0, every: int = 
         for kk in mapped_keys:
             if kk not in estimates:
                 estimates[kk] = math.nan
-    final = {c: float(estimates[c].iloc[-1]) for c in estimates.columns if c != "time"}
+    final = {c: float(estimates[c].iloc[-1]) for c in estimates.columns if c != "time" and not c.endswith("_ci95")}
+    extra = {}
+    if is_sopdt:
+        extra["estimator"] = estimator.estimator
+    if with_iv:
+        extra["output_noise_std"] = estimator.output_noise_std
+        extra["intervals"] = types.MappingProxyType({c: float(estimates[c].iloc[-1]) for c in estimates.columns
+                                                     if c.endswith("_ci95")})
     name = model or ("sopdt" if is_sopdt else "physical" if isinstance(estimator, OnlinePhysical) else "custom")
     return Tracking(
         model=name, estimates=estimates, diagnostics=pd.DataFrame(diag), final=types.MappingProxyType(final),
         change_times_s=tuple(t0_s + t for t in (detector.change_times_s if detector is not None else [])),
         excited_fraction=updated / n, dt_s=float(dt_s), every=int(every),
-        microseconds_per_sample=1e6 * elapsed / n,
+        microseconds_per_sample=1e6 * elapsed / n, **extra,
     )
 
 
@@ -369,7 +392,7 @@ def track(record: Record, *, model: str = "sopdt", forgetting: float | None = No
           input_gain_nm_per_a: float | None = None, no_stiffness: bool = False, input_delay_s: float | None = None,
           params: KneeParams | None = None, rows_per_s: float = ROWS_PER_S, detect_changes: bool = True,
           restart_on_change: bool = True, start_window_s: float = START_WINDOW_S, progress: bool = False,
-          options: Mapping | None = None) -> Tracking:
+          estimator: str | None = None, options: Mapping | None = None) -> Tracking:
     """Run the online estimator over ``record`` as if online (what ``workbench track`` does).
 
     Parameters
@@ -400,6 +423,11 @@ def track(record: Record, *, model: str = "sopdt", forgetting: float | None = No
         Run the CUSUM detector; restart the estimator at each detected change.
     start_window_s : float
         The start-up window (s): sopdt scales, physical delay search.
+    estimator : {"iv", "rls"}, optional
+        sopdt: the recursive instrumental variables (default: unbiased under output
+        noise, with the noise level and intervals) or the equation-error RLS
+        (:class:`~workbench.online.sopdt.OnlineSopdt`'s ``estimator``). physical: only
+        ``rls`` (its recursive inverse dynamics; the default).
     progress : bool
         A tqdm bar on stderr over the samples (:func:`run_online`).
     options : Mapping, optional
@@ -415,6 +443,11 @@ def track(record: Record, *, model: str = "sopdt", forgetting: float | None = No
     """
     if model not in MODELS:
         raise FitError(f"model must be one of {', '.join(MODELS)}, got {model!r}")
+    if estimator is not None and estimator not in ESTIMATORS:
+        raise FitError(f"estimator must be one of {', '.join(ESTIMATORS)}, got {estimator!r}")
+    if model == "physical" and estimator not in (None, "rls"):
+        raise FitError("the physical model has only the rls estimator (its instrumental-variable version is not "
+                       "implemented yet)")
     given = [k for k, v in (("--stiffness", stiffness_nm_per_rad), ("--spring", spring_n_per_m),
                             ("--input-gain", input_gain_nm_per_a)) if v is not None]
     if len(given) > 1:
@@ -449,6 +482,7 @@ def track(record: Record, *, model: str = "sopdt", forgetting: float | None = No
             opts.setdefault("y_scale", scales.y_rms)
             opts.setdefault("nominal", scales.nominal())
             opts.setdefault("noise_std", NORMALISED_NOISE_STD)
+            opts.setdefault("estimator", "iv" if estimator is None else estimator)
             extra["scales"] = scales
             estimator = OnlineSopdt(dt_s=dt, **opts)
             mapping = None

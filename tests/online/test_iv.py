@@ -1,0 +1,138 @@
+"""The instrumental-variable estimator: unbiased under output noise, alive when excited, frozen when not, noise
+level and intervals, and the issue's done-when (a spring change at 10 % output noise, from the CLI)."""
+
+import json
+
+import numpy as np
+import pandas as pd
+import pytest
+import scipy.signal
+
+from workbench.cli import main
+from workbench.data import make_record, write_record
+from workbench.ident.sopdt import sopdt_discrete
+from workbench.online.sopdt import OnlineSopdt
+from workbench.online.track import track
+from workbench.params import Sopdt, reduce, retuned_build
+from workbench.signals import multisine
+
+DT = 1e-3
+TRUE = reduce(retuned_build()).sopdt()
+
+
+def noisy(model, u, frac, seed):
+    """Exact ZOH response of ``model`` plus white output noise of ``frac`` × the noise-free output's std."""
+    num, den = sopdt_discrete(model, dt_s=DT)
+    y0 = scipy.signal.lfilter(num, den, u)
+    return y0 + frac * np.std(y0) * np.random.default_rng(seed + 100).standard_normal(u.size), float(np.std(y0))
+
+
+def excitation(seconds, seed):
+    return multisine(fs_hz=1000, period_s=2.0, band_hz=(5, 30), n_periods=seconds // 2, rms=1.0, seed=seed).u
+
+
+def run(u, y, **options):
+    est = OnlineSopdt(dt_s=DT, **options)
+    for k in range(u.size):
+        est.update(u[k], y[k])
+    return est
+
+
+@pytest.mark.parametrize("frac", [0.01, 0.05, 0.1, 0.2])
+def test_iv_is_unbiased_where_the_equation_error_rls_is_not(frac):
+    # Linear plant, 6 s of the 5-30 Hz multisine, white output noise of frac × std(y). Measured over
+    # seeds 0-2 at 8 s: iv's a1 error -0.2/-0.5/-0.9/-1.6 % (scatter 0.05-0.9 %), the rls's
+    # -1.5 %/frozen/frozen/frozen (its monitor) and, unfrozen, -14/+8/+59 % at 5/10/20 %.
+    # Tolerances: 1.5 % + 12 × frac on a1 (about three times the worst measured error, i.e. some
+    # three scatters of the CRB-limited estimate over a 2.5 s memory, see the study) and 0.25
+    # samples on the delay; the estimator must also stay unfrozen (>= 80 % of the samples).
+    u = excitation(6, 1)
+    y, _ = noisy(TRUE, u, frac, 1)
+    est = run(u, y, estimator="iv")
+    e = est.estimate()
+    assert e.valid and est.n_updates > 0.8 * u.size
+    tol = 0.015 + 0.12 * frac
+    for k in ("b0", "a1"):
+        assert getattr(e, k) == pytest.approx(getattr(TRUE, k), rel=tol), k
+    assert e.a0 == pytest.approx(TRUE.a0, rel=0.5 * tol)
+    assert e.delay_s == pytest.approx(TRUE.delay_s, abs=0.25 * DT)
+    if frac >= 0.05:  # the equation-error RLS, even unfrozen, is biased well beyond that
+        rls = run(u, y, estimator="rls", freeze=False).estimate()
+        assert abs(rls.a1 / TRUE.a1 - 1) > tol
+
+
+def test_noise_level_and_intervals_agree_with_the_truth():
+    # 10 % output noise: the white-equivalent noise estimate within 10 % of the true std (it is
+    # the residual through the known noise gain of A(q)·band-pass), and the 95 % intervals cover
+    # the true a0, a1 and are not absurdly wide (< 10 % of the value)
+    u = excitation(6, 2)
+    y, s = noisy(TRUE, u, 0.1, 2)
+    est = run(u, y, estimator="iv")
+    assert est.output_noise_std == pytest.approx(0.1 * s, rel=0.1)
+    e, ci = est.estimate(), est.intervals()
+    for k in ("a0", "a1", "b0"):
+        assert 0 < ci[k] < 0.1 * getattr(TRUE, k), k
+        assert abs(getattr(e, k) - getattr(TRUE, k)) < 1.5 * ci[k], k
+    assert 0 < ci["delay_s"] < 0.5 * DT
+
+
+def test_no_excitation_still_freezes_and_a_single_sine_never_starts_it():
+    # at rest (noise only) and a 4 Hz sine: the instruments span two directions (or none); the
+    # estimator is never updated, however much noise there is
+    t = np.arange(4000) * DT
+    for u in (np.sin(2 * np.pi * 4 * t), np.zeros(t.size)):
+        y = 1e-3 * np.sin(2 * np.pi * 4 * t - 0.5) * (u != 0) + 1e-4 * np.random.default_rng(0).standard_normal(t.size)
+        est = run(u, y, estimator="iv")
+        assert est.n_updates == 0 and not est.estimate().excited
+
+
+def test_cli_tracks_a_spring_change_at_ten_percent_noise(capsys, tmp_path):
+    # The done-when of issue 13: the 180e3 N/m spring, then the first build's 70.6e3 N/m at 10 s,
+    # 10 % output noise (of the output's std), from `workbench track`: after it settles (from 5 s
+    # after the change; at this noise the CUSUM does not see the change, so the estimator adapts
+    # over its 2.5 s memory: measured 4.3 s into ±5 % of a0) a0 within 5 %, a1 within 10 %, the
+    # delay within 0.5 ms, and no freeze.
+    before = reduce(retuned_build().with_spring(180e3)).sopdt()
+    ms = excitation(20, 5)
+    k0 = 10_000
+    num_b, den_b = sopdt_discrete(before, dt_s=DT)
+    num_a, den_a = sopdt_discrete(TRUE, dt_s=DT)
+    # the exact switched difference equation: the second plant continues from the first's outputs
+    y0 = np.zeros(ms.size)
+    for k in range(ms.size):
+        num, den = (num_b, den_b) if k < k0 else (num_a, den_a)
+        acc = sum(num[j] * ms[k - j] for j in range(num.size) if k - j >= 0 and num[j] != 0.0)
+        y0[k] = acc - sum(den[j] * y0[k - j] for j in (1, 2) if k - j >= 0)
+    y = y0 + 0.1 * np.std(y0) * np.random.default_rng(7).standard_normal(ms.size)
+    path = tmp_path / "spring.csv"
+    write_record(path, make_record(np.arange(ms.size) * DT, {"u": ms, "y": y}, band_hz=(5, 30)))
+    csv, js = tmp_path / "est.csv", tmp_path / "final.json"
+    code = main(["track", str(path), "--csv", str(csv), "--json", str(js)])
+    out, err = capsys.readouterr()
+    assert code == 0, err
+    assert "output noise" in out and "±" in out
+    table = pd.read_csv(csv)
+    assert {"a0_ci95", "a1_ci95", "b0_ci95", "delay_s_ci95"} <= set(table.columns)
+    late = table[table["time"] >= 15.0]
+    assert np.all(np.abs(late["a0"] / TRUE.a0 - 1) < 0.05)
+    assert np.all(np.abs(late["a1"] / TRUE.a1 - 1) < 0.10)
+    assert np.all(np.abs(late["delay_s"] - TRUE.delay_s) < 0.5e-3)
+    before_change = table[(table["time"] >= 5.0) & (table["time"] < 10.0)]
+    assert np.all(np.abs(before_change["a0"] / before.a0 - 1) < 0.05)
+    data = json.loads(js.read_text())
+    assert data["estimator"] == "iv" and data["excited_fraction"] > 0.8
+    assert data["output_noise_std"] == pytest.approx(0.1 * np.std(y0), rel=0.25)
+    assert data["a0_ci95"] > 0
+
+
+def test_bad_estimator_options_are_refused():
+    with pytest.raises(ValueError, match="estimator"):
+        OnlineSopdt(dt_s=DT, estimator="pem")
+    with pytest.raises(ValueError, match="scheme"):
+        OnlineSopdt(dt_s=DT, estimator="iv", scheme="directional")
+    u = excitation(2, 0)
+    y, _ = noisy(TRUE, u, 0.01, 0)
+    rec = make_record(np.arange(u.size) * DT, {"u": u, "y": y})
+    from workbench.errors import FitError
+    with pytest.raises(FitError, match="rls estimator"):
+        track(rec, model="physical", estimator="iv")
