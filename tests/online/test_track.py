@@ -62,9 +62,11 @@ def linear_record(seconds=6, *, noise_m=1e-6, seed=0, model=TRUE):
 def test_track_table_has_the_issue_columns_and_rows():
     tr = track(linear_record(), input_gain_nm_per_a=retuned_build().torque_per_amp_nm)
     e = tr.estimates
-    assert list(e.columns) == ["time", "b0", "a1", "a0", "delay_s", "mass", "damping", "stiffness"]
+    assert list(e.columns) == ["time", "b0", "a1", "a0", "delay_s", "b0_ci95", "a1_ci95", "a0_ci95", "delay_s_ci95",
+                               "mass", "damping", "stiffness"]
     assert len(e) / 6.0 >= 100  # rows per second
-    assert set(tr.final) == set(e.columns) - {"time"}
+    assert set(tr.final) == {c for c in e.columns if c != "time" and not c.endswith("_ci95")}
+    assert set(tr.intervals) == {"b0_ci95", "a1_ci95", "a0_ci95", "delay_s_ci95"} and tr.estimator == "iv"
     # reference: the model the record was made from, and the knee's reduced model for the mapping
     assert tr.final["a0"] == pytest.approx(TRUE.a0, rel=5e-3)
     assert tr.final["delay_s"] == pytest.approx(TRUE.delay_s, abs=0.05 * DT)
@@ -177,7 +179,7 @@ def test_cli_track_prints_the_scales_and_estimates_a_record_in_other_units(capsy
     assert code == 0 and err == "", err
     line = next(ln for ln in out.splitlines() if ln.startswith("scales:"))
     assert "u rms " in line and "y rms 0.0868" in line and "from the first 2 s" in line
-    b0 = float(next(ln for ln in out.splitlines() if ln.strip().startswith("b0")).split("=")[1])
+    b0 = float(next(ln for ln in out.splitlines() if ln.strip().startswith("b0")).split("=")[1].split("±")[0])
     assert b0 == pytest.approx(100 * 5.867, rel=0.02)
 
 
