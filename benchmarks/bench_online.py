@@ -3,10 +3,12 @@
 Measured, one sample at a time as the 1 kHz loop calls them, on a simulated 5-30 Hz
 multisine record of the knee (the regressors the SOPDT estimator really sees):
 
-* the full ``OnlineSopdt.update`` (prefilter, the 20-candidate delay bank with
-  directional forgetting, the ranking and the excitation monitor), its median, 99th
-  percentile and mean per sample, and the real-time margin against the 1 ms period;
-  its ``estimate()`` read-out separately;
+* the full ``OnlineSopdt.update`` as ``track`` runs it (estimator ``iv``: prefilter,
+  auxiliary model, the 20-candidate instrumental-variable bank folded every 20 samples,
+  the candidate walk and the information monitor) and with ``estimator="rls"`` (the
+  20-candidate directional RLS bank, ranking, excitation monitor), median, 99th
+  percentile and mean per sample, the real-time margin against the 1 ms period; the
+  ``estimate()`` and ``intervals()`` read-outs separately;
 * the bank's update alone, and the same 20 five-parameter updates done by peers, all
   with exponential forgetting (padasip has no other) and the same prior, so that the
   answers can be checked equal before anything is timed: the workbench bank (one
@@ -150,20 +152,23 @@ def measure(*, quick: bool = False) -> dict:
 
     repeats = 1 if quick else 3
 
-    # the full SOPDT estimator: warm up on the first 2 s, then time every call
-    def warm_sopdt():
-        e = OnlineSopdt(dt_s=1e-3)
+    # the full SOPDT estimator (track's default, iv; and the rls): warm up on the first 2 s, then time every call
+    def warm_sopdt(estimator="iv"):
+        e = OnlineSopdt(dt_s=1e-3, estimator=estimator)
         for k in range(2000):
             e.update(u[k], y[k])
         return e
 
+    timed = list(zip(u[2000:2000 + n_full], y[2000:2000 + n_full]))
     est = warm_sopdt()
-    full = _best_of(repeats, lambda: warm_sopdt().update, list(zip(u[2000:2000 + n_full], y[2000:2000 + n_full])))
+    full = _best_of(repeats, lambda: warm_sopdt().update, timed)
+    full_rls = _best_of(repeats, lambda: warm_sopdt("rls").update, timed)
     read = _per_call(est.estimate, [()] * 500)
+    ci_read = _per_call(est.intervals, [()] * 200)
     b, n = est.candidates.size, 5
 
     # the regressors and targets the bank really sees, for the peers
-    rec = OnlineSopdt(dt_s=1e-3)
+    rec = OnlineSopdt(dt_s=1e-3, estimator="rls")
     phis, targets = [], []
     original = rec._bank._step
 
@@ -235,8 +240,14 @@ def measure(*, quick: bool = False) -> dict:
         cores = os.cpu_count()
     return {
         "sopdt": {**_stats(full), "candidates": int(b), "parameters_per_candidate": n,
-                  "estimate_median_us": float(np.median(read)), "samples_timed": n_full,
-                  "what": "OnlineSopdt.update: prefilter, 20-candidate directional RLS bank, ranking, monitor"},
+                  "estimate_median_us": float(np.median(read)), "intervals_median_us": float(np.median(ci_read)),
+                  "samples_timed": n_full,
+                  "what": "OnlineSopdt.update, estimator iv (track's default): prefilter, auxiliary model, "
+                          "20-candidate instrumental-variable bank in information form (folded and solved every "
+                          "20 samples), candidate walk, information monitor"},
+        "sopdt_rls": {**_stats(full_rls), "samples_timed": n_full,
+                      "what": "OnlineSopdt.update, estimator rls: prefilter, 20-candidate directional RLS bank, "
+                              "ranking, monitor"},
         "bank_update": rows,
         "peer_agreement_max_relative_difference": agreement,
         "physical": {**_stats(phys_us), "what": "OnlinePhysical.update: 4th-order SVF, 5-parameter RLS, monitor"},
@@ -253,15 +264,19 @@ def measure(*, quick: bool = False) -> dict:
 def table(res: dict) -> list[str]:
     lines = [f"{'update (one sample)':58s} {'median µs':>10s} {'p99 µs':>8s} {'margin':>8s} {'× wb exp':>9s}"]
     s = res["sopdt"]
-    lines.append(f"{'OnlineSopdt.update, full estimator (' + str(s['candidates']) + ' candidates)':58s} "
+    lines.append(f"{'OnlineSopdt.update, iv (default, ' + str(s['candidates']) + ' candidates)':58s} "
                  f"{s['median_us_per_sample']:10.1f} {s['p99_us_per_sample']:8.1f} {s['realtime_margin']:7.0f}× {'':>9s}")
+    r = res["sopdt_rls"]
+    lines.append(f"{'OnlineSopdt.update, rls':58s} "
+                 f"{r['median_us_per_sample']:10.1f} {r['p99_us_per_sample']:8.1f} {r['realtime_margin']:7.0f}× {'':>9s}")
     for name, r in res["bank_update"].items():
         lines.append(f"{name:58s} {r['median_us_per_sample']:10.1f} {r['p99_us_per_sample']:8.1f} "
                      f"{r['realtime_margin']:7.0f}× {r['ratio_to_workbench_exponential']:9.2f}")
     p = res["physical"]
     lines.append(f"{'OnlinePhysical.update (EMPS-type)':58s} {p['median_us_per_sample']:10.1f} "
                  f"{p['p99_us_per_sample']:8.1f} {p['realtime_margin']:7.0f}× {'':>9s}")
-    lines.append(f"(estimate() read-out: {s['estimate_median_us']:.1f} µs; margin = 1 ms / median; "
+    lines.append(f"(estimate() read-out: {s['estimate_median_us']:.1f} µs, intervals(): {s['intervals_median_us']:.1f} µs; "
+                 "margin = 1 ms / median; "
                  "peers checked equal to the workbench bank before timing)")
     return lines
 
@@ -271,11 +286,13 @@ def build(report, *, quick, context):
     res = measure(quick=quick)
     s = res["sopdt"]
     report.text(f"""
-The full online SOPDT estimator (`OnlineSopdt.update`: band-pass prefilter, {s['candidates']} RLS estimators of
-five parameters, one per whole-sample delay, directional forgetting, candidate ranking and the
-excitation monitor) costs a median **{s['median_us_per_sample']:.1f} µs per sample** (99th percentile
-{s['p99_us_per_sample']:.0f} µs, where the ranking and the monitor's check fall), a real-time margin of
-**{s['realtime_margin']:.0f}×** against the 1 ms period. The bank's update against peers doing the same
+The full online SOPDT estimator as `workbench track` runs it (`OnlineSopdt.update`, estimator `iv`:
+band-pass prefilter, auxiliary model, {s['candidates']} instrumental-variable estimators of five parameters,
+one per whole-sample delay, in information form folded and solved every 20 samples, the candidate
+walk and the information monitor) costs a median **{s['median_us_per_sample']:.1f} µs per sample** (99th
+percentile {s['p99_us_per_sample']:.0f} µs, where the fold falls), a real-time margin of
+**{s['realtime_margin']:.0f}×** against the 1 ms period; the equation-error RLS (`--estimator rls`) costs
+{res['sopdt_rls']['median_us_per_sample']:.1f} µs. The bank's update against peers doing the same
 {s['candidates']} updates (exponential forgetting, answers checked equal first):
 """)
     report.table([{"update": k, **{kk: v[kk] for kk in ("median_us_per_sample", "p99_us_per_sample",
