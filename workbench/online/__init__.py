@@ -2,8 +2,10 @@
 
 rls       RLS with exponential, directional (Kulhavý) and trace-bounded forgetting, the
           Kalman random-walk variant; square-root covariance (Potter), banks of estimators
-monitor   windowed information matrices and the excitation monitor (freeze when the
-          data do not determine the parameters)
+iv        recursive instrumental variables in information form for a bank of regressions
+          (auxiliary-model instruments; batch-means sandwich covariance)
+monitor   windowed information matrices and the excitation monitors (freeze when the
+          data over the estimator's memory do not determine the parameters, relative to the noise)
 sopdt     b0, a1, a0 and the delay of b0/(s² + a1 s + a0)·e^{−sτ}: exact ZOH difference
           equation mapped back, a bank over whole-sample delays, sub-sample delay from the
           taps; mapping to inertia, damping and stiffness
