@@ -31,8 +31,30 @@ the model (the knee's ~170 Hz cable mode). Both u and y go through the same caus
 band-pass (``band_hz``, default 1-60 Hz, Butterworth): the exact relation between
 them is unchanged (LTI filters commute), the noise power outside the band, which is
 most of it, is removed, and the fit is weighted to the band where the SOPDT holds
-(Ljung, *System Identification*, 2nd ed., sec. 14.4). On the knee's 1 µm LVDT noise
-this takes the bias of a1 from ~+9 % to below 0.1 % (linear plant).
+(Ljung, *System Identification*, 2nd ed., sec. 14.4). It only reduces the bias: on
+the linear plant with 1 µm LVDT noise the a1 error is −5.5 % without it and −0.2 %
+with it, and it grows with the noise (estimator ``rls``, below).
+
+**Estimators** (``estimator=``). ``rls``: the equation-error RLS bank above. ``iv``
+(what ``workbench track`` uses): recursive instrumental variables
+(:mod:`workbench.online.iv`) on the same regression, the instruments the same
+columns with y replaced by an *auxiliary model's* simulated output x̂ (the current
+reported model driven by the filtered input: noise-free, so uncorrelated with the
+output noise, and as correlated with the regressors as a model can be; Young's
+instrument, Söderström & Stoica, *Instrumental Variable Methods*, 1983). Chosen by
+measurement on the linear plant (8 s multisine, seeds 0-2, white output noise of
+1/5/10/20 % of the output's std): the a1 error of ``rls`` is −3/−14/+8/+59 % (scatter
+4/14/18/16 %; with its monitor it freezes for good from 5 %), of ``iv`` −0.2/−0.5/
+−0.9/−1.6 % (scatter 0.05/0.2/0.5/0.9 %), never frozen. The other two candidates were
+not implemented: bias-compensated LS needs the covariance of the noise in the
+regressors, here band-passed and differenced (a function of the noise level it would
+first have to estimate without bias), and a recursive prediction-error (output-error)
+method needs a sensitivity filter per candidate per sample and a stability projection,
+and it has local minima; the auxiliary-model IV needs one shared simulation (a few
+float operations a sample) and a linear solve, and is consistent for any output noise
+uncorrelated with the input. The iv bank forgets exponentially over
+:data:`IV_MEMORY_SAMPLES` (2.5 s, the directional RLS's memory); its prior is not
+forgotten (the curvature's stays, as with directional forgetting).
 
 **Delay: bank + sub-sample refinement.** One RLS per whole-sample candidate m (all
 updated in one vectorised call, :class:`~workbench.online.rls.RlsBank`). The
@@ -51,7 +73,22 @@ reported model is the one of the candidate ⌊m + f⌋ whose window holds the es
 (there the three-tap structure is exact). The estimate *is* the delay, in seconds:
 ``delay_s = (m + κ − κ₀)·dt``.
 
-**Excitation.** An :class:`~workbench.online.monitor.ExcitationMonitor` on the best
+**Delay candidate, iv.** Residuals do not rank the candidates under output noise (the
+least-squares ones are mostly noise, an IV fit does not minimise its residual): the
+reported candidate walks, one per block, to ⌊delay⌋ of its own estimate, the window
+whose exact three-tap structure holds it.
+
+**Noise and intervals, iv.** :attr:`OnlineSopdt.output_noise_std` is the output noise
+estimated from the memory's residual (white-equivalent); :meth:`OnlineSopdt.intervals`
+the 95 % half-widths from the bank's sandwich covariance.
+
+**Excitation, iv.** :class:`~workbench.online.monitor.InformationMonitor` on the
+covariance the estimator's own memory gives the reported candidate (normalised by the
+noise through the residuals): the relative standard error of a0, a1, ΣB at most
+:data:`IV_EXCITATION_THRESHOLD` (30 %), of the delay at most
+:data:`IV_DELAY_STD_SAMPLES` (one sample), and instruments that span every direction.
+
+**Excitation, rls.** An :class:`~workbench.online.monitor.ExcitationMonitor` on the best
 candidate's regression judges a0, a1, ΣB (∝ b0) relative to the nominal model's size
 and the tap asymmetry ``(B3 − B1)/ΣB`` (the delay in samples) in absolute terms; while it says
 "not excited" the whole bank freezes (no forgetting, no update), so a run at a single
@@ -335,8 +372,14 @@ class OnlineSopdt:
         μ or λ of the RLS (default 0.998). Directional forgetting discounts only the
         direction of each new regressor, so its memory is about n/(1 − μ) samples for n
         = 5 parameters: 2500 samples, 2.5 s at 1 kHz (exponential: 1/(1 − λ)).
-    scheme : str
-        RLS scheme (:mod:`workbench.online.rls`); default ``directional``.
+    scheme : str, optional
+        RLS scheme (:mod:`workbench.online.rls`); default ``directional``. ``rls`` only.
+    estimator : {"rls", "iv"}
+        ``rls`` (default here, kept for the controllers built on it) the equation-error
+        RLS bank, biased by output noise; ``iv`` the recursive instrumental variables
+        (module docstring; ``workbench track``'s default), exponential forgetting with
+        ``forgetting`` default ``1 − 1/2500``; ``scheme``, ``process_noise``,
+        ``max_trace`` and ``excitation_window_s`` do not apply to it.
     band_hz : (float, float) or None
         Causal Butterworth band-pass applied to u and y (order 2, i.e. 4 poles);
         None: no prefilter.
@@ -368,9 +411,10 @@ class OnlineSopdt:
         default the prior's trace).
     excitation_window_s : float, optional
         Window of the excitation monitor (default ``selection_window_s``).
-    excitation_threshold : float
-        Largest standard error still called excited (default 0.1): relative for a0,
-        a1 and the tap sum, in samples for the delay.
+    excitation_threshold : float, optional
+        Largest standard error still called excited: rls (default 0.1) relative for a0,
+        a1 and the tap sum, in samples for the delay; iv (default 0.3) relative for a0,
+        a1 and the tap sum, the delay's at most one sample.
     freeze : bool
         Freeze the bank while the monitor says "not excited" (default True).
     selection_window_s : float
