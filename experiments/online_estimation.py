@@ -1,6 +1,8 @@
 """Online estimation while the knee runs: a spring change, a delay step, the 4 Hz motion, and the real EMPS axis."""
 
+import dataclasses
 import json
+import math
 from pathlib import Path
 
 import numpy as np
@@ -15,6 +17,7 @@ from workbench.ident.physical import inverse_dynamics
 from workbench.ident.sopdt import fit_sopdt
 from workbench.online.physical import OnlinePhysical
 from workbench.online.sopdt import OnlineSopdt, discrete_to_sopdt, to_physical
+from workbench.online.study import TOLERANCES, noise_sweep, noisy_tracking
 from workbench.online.track import CusumDetector, convergence_time, run_online
 from workbench.report import figure
 from workbench.signals import multisine
@@ -29,6 +32,7 @@ SETTLE_TOL = 0.05  # convergence: within ±5 % of the reference value for good
 DELAY_TOL_S = 0.25e-3  # convergence of the delay: within ±¼ sample
 DITHER_RMS_A = 0.3  # multisine added to the LQG command in the 4 Hz operation
 EMPS_CUTOFF_HZ, EMPS_DECIMATE = 50.0, 10  # the emps experiment's batch fit
+NOISE_FRACTION = 0.1  # the spring change with output noise of 10 % of the output's std
 EMPS_REFERENCE = {"mass": 95.1089, "damping": 203.5034, "coulomb": 20.3935, "offset": -3.1648}  # published IDIM-LS
 
 
@@ -126,6 +130,110 @@ def _truth_lines(ax, values, *, label, style="--", color="k"):
     (t0, v0), (t1, v1) = values
     ax.plot([0, CHANGE_S], [v0, v0], style, color=color, lw=1.0, label=label)
     ax.plot([CHANGE_S, DURATION_S], [v1, v1], style, color=color, lw=1.0)
+
+
+def _noise_sections(report, sweep, noisy, *, batch_b, batch_a):
+    """Issue 13's study: bias and scatter against the CRB, and the spring change at 10 % output noise."""
+    report.section("Output noise: bias and scatter against the Cramér–Rao bound")
+    rows = []
+    for p in sweep.points:
+        row = {"estimator": p.estimator, "noise (% of std y)": 100 * p.noise_fraction,
+               "noise (µm)": 1e6 * p.noise_std, "updated (%)": 100 * p.updated_fraction}
+        for k, lab in (("a1", "a1"), ("a0", "a0"), ("b0", "b0")):
+            row[f"{lab} bias (%)"] = 100 * p.bias[k]
+            row[f"{lab} scatter (%)"] = 100 * p.scatter[k]
+            row[f"{lab} CRB (%)"] = 100 * p.crb[k]
+        row["delay bias (samples)"] = p.bias["delay_s"]
+        row["delay scatter (samples)"] = p.scatter["delay_s"]
+        row["delay CRB (samples)"] = p.crb["delay_s"]
+        if p.coverage:
+            row["95 % interval coverage a1"] = p.coverage["a1"]
+            row["noise estimate / truth"] = p.noise_ratio
+        rows.append(row)
+    report.table(rows, digits=3)
+    iv = sweep.of("iv")
+    ratio = max(p.scatter[k] / p.crb[k] for p in iv for k in ("b0", "a1", "a0", "delay_s"))
+    worst_bias = max(abs(p.bias[k]) / p.scatter[k] for p in iv for k in ("b0", "a1", "a0"))
+    report.text(f"""
+The linear plant (the SOPDT is then the true model), {iv[0].n_runs} seeds (each its own 5-30 Hz multisine and noise),
+{sweep.seconds:g} s each, white output noise of 1-20 % of the output's standard deviation, the final
+estimates of `workbench track`'s estimators: `iv` (the default), `rls` (the equation-error RLS with its
+monitor off, to show its bias) and `rls + its monitor` (as it runs by default: NaN where it never
+updated). The bound is that of a batch output-error fit over a window as long as the estimators'
+memory ({sweep.memory_samples:.0f} samples; `crb_sopdt`); an exponentially weighted estimator averages over about twice
+that, so it can sit a little below. **iv**: scatter at most {ratio:.2f}× the bound over every parameter and
+noise level, the bias at most {worst_bias:.2f} scatters, its 95 % intervals cover the truth at the rate shown, and
+its online noise estimate is the true noise to a few percent; it never freezes on these well-excited records
+(the updated share is the start-up: the monitor waits for 20 blocks and for the memory's information). The
+bias does not grow with the noise: it is a floor of about −0.1 % on a1 and b0 that is there without noise
+too (the prior on the taps' curvature and the finite memory, as for the noise-free test of `OnlineSopdt`),
+so at 1-2 % noise, where the scatter is as small, it is one to three scatters; from 5 % on it is well within
+the scatter. The sections above run `OnlineSopdt`'s default, the equation-error `rls` (kept for the
+self-tuning controller), on the knee's 1 µm LVDT noise; `workbench track` now runs `iv`.
+**rls**: biased by several scatters, growing with the noise; with its monitor it freezes for the whole
+record from 5 % on (the "never excited" of the issue).
+""")
+    fig, axes = figure(1, 3, width_in=11.0, height_in=3.6)
+    for ax, (k, lab, unit) in zip(axes, (("a1", "a1", "%"), ("a0", "a0", "%"), ("delay_s", "delay", "samples"))):
+        sc = 1.0 if k == "delay_s" else 100.0
+        x = [100 * p.noise_fraction for p in iv]
+        ax.loglog(x, [sc * p.crb[k] for p in iv], "k--", label="CRB, batch over the memory")
+        for name, color in (("iv", "tab:blue"), ("rls", "tab:red")):
+            pts = sweep.of(name)
+            ax.loglog(x, [sc * p.scatter[k] for p in pts], "o-", color=color, label=f"{name}: scatter")
+            ax.loglog(x, [max(sc * abs(p.bias[k]), 1e-4) for p in pts], "s:", color=color, label=f"{name}: |bias|")
+        ax.set_xlabel("output noise (% of std y)")
+        ax.set_ylabel(f"{lab} error ({unit})")
+        ax.set_title(lab)
+    axes[2].legend(loc="upper left", fontsize=7)  # the empty corner: rls's delay points are low at low noise
+    report.figure(fig, "noise_bias", "Bias and scatter of the final estimates against the output noise, for the "
+                  "instrumental-variable (iv) and equation-error (rls, monitor off) estimators, with the Cramér–Rao "
+                  "bound of a batch fit over the estimators' memory.")
+
+    report.section(f"Spring change at {100 * noisy.noise_fraction:g} % output noise")
+    rows = []
+    for name, tr in noisy.runs.items():
+        c, w = noisy.convergence_s[name], noisy.max_error_after[name]
+        rows.append({"estimator": name, "updated (%)": 100 * tr.excited_fraction,
+                     "a0 settles (s)": c["a0"], "a1 settles (s)": c["a1"], "delay settles (s)": c["delay_s"],
+                     f"max a0 error after {noisy.settle_s:g} s (%)": 100 * w["a0"],
+                     f"max a1 error after {noisy.settle_s:g} s (%)": 100 * w["a1"],
+                     f"max delay error after {noisy.settle_s:g} s (ms)": 1e3 * w["delay_s"],
+                     "detected changes (s)": ", ".join(f"{t:.2f}" for t in tr.change_times_s) or "none"})
+    report.table(rows, digits=3)
+    iv_tr = noisy.runs["iv"]
+    report.text(f"""
+The spring-change run of the first section (the full knee: cable mode, friction) with white noise of
+{1e6 * noisy.noise_std:.0f} µm ({100 * noisy.noise_fraction:g} % of the output's standard deviation) added to the LVDT, through `track` (scales
+from the start, CUSUM on). "Settles": from the change until the estimate stays within a0 ±{100 * TOLERANCES['a0']:g} %, a1
+±{100 * TOLERANCES['a1']:g} %, delay ±{1e3 * TOLERANCES['delay_s']:g} ms of the batch fit of the data after the change (low noise), for good. The
+online noise estimate at the end: {1e6 * iv_tr.output_noise_std:.0f} µm (white-equivalent; it holds the knee's unmodelled dynamics
+too). At this noise the prediction error is mostly noise and the CUSUM may not see the change; the
+estimator then adapts over its memory (2.5 s), so it settles in a few seconds rather than a fraction of one.
+""")
+    fig, axes = figure(3, 1, sharex=True, height_in=8.0)
+    e, ev = iv_tr.estimates, noisy.runs.get("rls + its monitor")
+    for ax, (k, lab, sc) in zip(axes, (("a0", "a0 (1/s²)", 1.0), ("a1", "a1 (1/s)", 1.0),
+                                       ("delay_s", "delay (ms)", 1e3))):
+        ax.fill_between(e["time"], sc * (e[k] - e[f"{k}_ci95"]), sc * (e[k] + e[f"{k}_ci95"]), color="tab:blue",
+                        alpha=0.2, lw=0, label="iv ± 95 % interval")
+        ax.plot(e["time"], sc * e[k], color="tab:blue", lw=1.0, label="iv (default)")
+        if ev is not None and ev.estimates[k].notna().any():
+            ax.plot(ev.estimates["time"], sc * ev.estimates[k], color="tab:red", lw=1.0, label="rls + its monitor")
+        elif ev is not None:
+            ax.plot([], [], color="tab:red", lw=1.0, label="rls + its monitor: never updated (frozen throughout)")
+        _truth_lines(ax, ((0, sc * getattr(batch_b, k)), (0, sc * getattr(batch_a, k))),
+                     label="batch fit per half (low noise)", style=":", color="k")
+        ax.set_ylabel(lab)
+        mid = sc * 0.5 * (getattr(batch_b, k) + getattr(batch_a, k))
+        span = sc * abs(getattr(batch_b, k) - getattr(batch_a, k))
+        ax.set_ylim(mid - max(1.5 * span, 0.4 * abs(mid)) if k != "delay_s" else 5.5,
+                    mid + max(1.5 * span, 0.4 * abs(mid)) if k != "delay_s" else 8.5)
+    axes[0].legend(loc="upper right", fontsize=7)
+    axes[-1].set_xlabel("time (s)")
+    axes[0].set_title(f"Spring change at {CHANGE_S:g} s, output noise {100 * noisy.noise_fraction:g} % of std y")
+    report.figure(fig, "noisy_spring_change", "a0, a1 and the delay through the spring change with 10 % output noise: "
+                  "the iv estimator with its 95 % intervals, the rls with its monitor, the batch fits.")
 
 
 def build(report, *, seed):
@@ -258,6 +366,11 @@ def build(report, *, seed):
                 traces.append(float(est.bank.covariance_trace[i]))
                 a0s.append(discrete_to_sopdt(est.candidate_theta(i), int(est.candidates[i]), dt_s=DT)[2])
         windup[name] = (np.array(ts), np.array(traces), np.array(a0s), frozen_at)
+
+    # --- 7. output noise (issue 13): the estimators against the CRB, and the spring change at 10 % ---------
+    sweep = noise_sweep(true_a, seeds=range(8))
+    noisy = noisy_tracking(u_ms, y_ms, dt_s=DT, after=batch_a, change_s=CHANGE_S, fraction=NOISE_FRACTION,
+                           seed=seed + 50)
 
     # --- 6. the EMPS record, online -------------------------------------------------------------
     rec = read_mat_record(emps_data_dir() / "DATA_EMPS.mat")
@@ -477,6 +590,8 @@ mode's +0.2 ms puts the estimate at the edge of a ±¼-sample band around 12 ms)
     ax.legend(loc="lower right")
     report.figure(fig, "delay_step", "The online delay estimate through a 7 → 12 ms step of the drive's delay.")
 
+    _noise_sections(report, sweep, noisy, batch_b=batch_b, batch_a=batch_a)
+
     report.section("The EMPS record, online")
     rows = [{"parameter": f"{k} ({u})", "online (end of record)": emps[k], "batch IDIM-LS": getattr(batch_e, k),
              "published IDIM-LS": EMPS_REFERENCE[k], "online − batch (%)": emps["difference_from_batch_percent"][k]}
@@ -536,6 +651,15 @@ forgetting, answers checked equal to rounding before timing):
 
     report.results.update({"spring_change": spring, "delay_step": delay, "emps": emps,
                            "operating_motion": operating, "schemes": scheme_rows,
+                           "noise_sweep": [dataclasses.asdict(p) for p in sweep.points],
+                           "noisy_spring_change": {"noise_fraction": noisy.noise_fraction, "noise_std_m": noisy.noise_std,
+                                                   "convergence_s": noisy.convergence_s,
+                                                   "max_error_after_settling": noisy.max_error_after,
+                                                   "excited_fraction": {k: v.excited_fraction
+                                                                        for k, v in noisy.runs.items()},
+                                                   "detected_change_times_s": {k: list(v.change_times_s)
+                                                                               for k, v in noisy.runs.items()},
+                                                   "output_noise_std_estimate_m": noisy.runs["iv"].output_noise_std},
                            "windup_trace_growth": {k: float(v[1][-1] / v[1][95]) for k, v in windup.items()},
                            "windup_frozen_at_s": windup["exponential + monitor freeze"][3],
                            "settle_tolerance": SETTLE_TOL, "delay_tolerance_s": DELAY_TOL_S})
