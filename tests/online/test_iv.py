@@ -88,10 +88,10 @@ def test_no_excitation_still_freezes_and_a_single_sine_never_starts_it():
 
 def test_cli_tracks_a_spring_change_at_ten_percent_noise(capsys, tmp_path):
     # The done-when of issue 13: the 180e3 N/m spring, then the first build's 70.6e3 N/m at 10 s,
-    # 10 % output noise (of the output's std), from `workbench track`: after it settles (from 5 s
-    # after the change; at this noise the CUSUM does not see the change, so the estimator adapts
-    # over its 2.5 s memory: measured 4.3 s into ±5 % of a0) a0 within 5 %, a1 within 10 %, the
-    # delay within 0.5 ms, and no freeze.
+    # 10 % output noise (of the output's std), from `workbench track`: the change detected (the
+    # CUSUM on iv's output error; on the equation error it was missed at this noise and a0 took
+    # 4.3 s into ±5 %, now 0.4 s), and after it settles (from 2 s after the change) a0 within 5 %,
+    # a1 within 10 %, the delay within 0.5 ms; no freeze.
     before = reduce(retuned_build().with_spring(180e3)).sopdt()
     ms = excitation(20, 5)
     k0 = 10_000
@@ -113,7 +113,7 @@ def test_cli_tracks_a_spring_change_at_ten_percent_noise(capsys, tmp_path):
     assert "output noise" in out and "±" in out
     table = pd.read_csv(csv)
     assert {"a0_ci95", "a1_ci95", "b0_ci95", "delay_s_ci95"} <= set(table.columns)
-    late = table[table["time"] >= 15.0]
+    late = table[table["time"] >= 12.0]
     assert np.all(np.abs(late["a0"] / TRUE.a0 - 1) < 0.05)
     assert np.all(np.abs(late["a1"] / TRUE.a1 - 1) < 0.10)
     assert np.all(np.abs(late["delay_s"] - TRUE.delay_s) < 0.5e-3)
@@ -121,6 +121,7 @@ def test_cli_tracks_a_spring_change_at_ten_percent_noise(capsys, tmp_path):
     assert np.all(np.abs(before_change["a0"] / before.a0 - 1) < 0.05)
     data = json.loads(js.read_text())
     assert data["estimator"] == "iv" and data["excited_fraction"] > 0.8
+    assert len(data["change_times_s"]) == 1 and abs(data["change_times_s"][0] - 10.0) < 0.1
     assert data["output_noise_std"] == pytest.approx(0.1 * np.std(y0), rel=0.25)
     assert data["a0_ci95"] > 0
 

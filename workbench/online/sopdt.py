@@ -578,7 +578,10 @@ class OnlineSopdt:
         self.last_error = math.nan
         self._x1 = self._x2 = 0.0  # the auxiliary model's simulated (noise-free) filtered output
         self._iv = None
+        self.last_output_error = math.nan
+        self.change_signal = "equation"
         if estimator == "iv":
+            self.change_signal = "output"
             self._setup_iv(sel, theta_ref, t, s, excitation_threshold, noise)
 
     def _setup_iv(self, sel: float, theta_ref, t, s, threshold: float, noise: float) -> None:
@@ -614,7 +617,16 @@ class OnlineSopdt:
         return x
 
     def update(self, u: float, y: float) -> float:
-        """One sample; returns the best candidate's a-priori prediction error (of Δ²y_f/dt², in y_scale/s²)."""
+        """One sample; returns the error a change detector should watch (NaN during the start-up).
+
+        rls: the best candidate's a-priori prediction error (of Δ²y_f/dt², in y_scale/s²).
+        iv: the auxiliary model's output error ``y_f − x̂`` (units of y): the equation
+        error is the output noise through A(q), which amplifies its high frequencies, so
+        at some percent of output noise a change of the plant hardly shows in it; in the
+        simulated output it does (a CUSUM on it finds the 180e3 → 70.6e3 N/m spring change
+        at 10 % output noise, which it misses on the equation error). The equation error
+        is :attr:`last_error`.
+        """
         u, y = float(u), float(y)
         if not (math.isfinite(u) and math.isfinite(y)):
             raise ValueError(f"non-finite sample (u = {u}, y = {y})")
@@ -688,6 +700,7 @@ class OnlineSopdt:
             x = 2.0 * x1 - x2 + (ax[0] * s0 * x1 + ax[1] * s1 * (x1 - x2) + ax[2] * ta[0] + ax[3] * ta[1]
                                  + ax[4] * ta[2]) / self._inv_dt2
             self._x2, self._x1 = x1, x
+            output_error = yf - x
             self.frozen = not self._gate
             self._n_seen += 1
             if iv.push():
@@ -700,6 +713,10 @@ class OnlineSopdt:
         self._pos = (p + 1) % L
         self._y2, self._y1 = self._y1, yf
         self.last_error = e_best
+        if e_best == e_best:
+            self.last_output_error = output_error * self.y_scale
+            if self.change_signal == "output":
+                return self.last_output_error
         return e_best
 
     def _fold_iv(self) -> None:
