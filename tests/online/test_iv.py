@@ -137,3 +137,24 @@ def test_bad_estimator_options_are_refused():
     from workbench.errors import FitError
     with pytest.raises(FitError, match="rls estimator"):
         track(rec, model="physical", estimator="iv")
+
+
+def test_the_monitor_judges_the_information_of_the_estimators_memory():
+    # 4 s of multisine, then at rest (1 % noise): the memory's information decays as λ^k, so the
+    # monitor's relative standard error grows as λ^(−k/2) = e^{t/(2·memory)}: e¹ over 5 s for the
+    # 2.5 s memory (reference: that formula; measured 2.69 against 2.72). The rls monitor's 0.5 s
+    # window instead sees noise as missing information: it never starts on the same data at 5 %.
+    u = np.r_[excitation(4, 6), np.zeros(8000)]
+    y, s = noisy(TRUE, u, 0.0, 6)
+    y = y + 0.01 * s * np.random.default_rng(3).standard_normal(u.size)
+    est = OnlineSopdt(dt_s=DT, estimator="iv")
+    level = {}
+    for k in range(u.size):
+        est.update(u[k], y[k])
+        if k + 1 in (6000, 11000):
+            level[k + 1] = est.monitor.level
+    assert level[11000] / level[6000] == pytest.approx(np.e, rel=0.05)
+    u5 = excitation(6, 1)
+    y5, _ = noisy(TRUE, u5, 0.05, 1)
+    assert run(u5, y5, estimator="rls").n_updates == 0
+    assert run(u5, y5, estimator="iv").n_updates > 0.8 * u5.size
