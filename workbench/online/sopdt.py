@@ -853,30 +853,33 @@ class OnlineSopdt:
         b0, a1, a0, delay, _ = discrete_to_sopdt(theta_scaled * self._scale, m, dt_s=self.dt_s)
         return np.array([b0 * self._b0_unit, a1, a0, delay * self.dt_s])
 
-    def intervals(self) -> dict[str, float]:
+    def intervals(self, estimate: SopdtEstimate | None = None) -> dict[str, float]:
         """Half-widths of 95 % intervals of ``b0``, ``a1``, ``a0``, ``delay_s`` (iv; NaN for rls or before updates).
 
         The sandwich covariance of the reported candidate's regression parameters over
         the memory (:class:`~workbench.online.iv.BlockIv`: scaled by the residuals, so by
         the noise), mapped to the continuous parameters by the Jacobian of
-        :func:`discrete_to_sopdt` (central differences), times 1.96.
+        :func:`discrete_to_sopdt` (forward differences, steps 1e-7 of the scaled
+        parameters, which are O(1)), times 1.96. ``estimate``: the current
+        :meth:`estimate` if the caller has it (saves recomputing it).
         """
         keys = ("b0", "a1", "a0", "delay_s")
         nan = {k: math.nan for k in keys}
         if self._iv is None or not self.n_updates:
             return nan
-        est = self.estimate()
+        est = self.estimate() if estimate is None else estimate
         if not est.valid:
             return nan
         j = int(est.candidate - self.candidates[0])
         th = self._iv.theta[j]
         cov = self._iv.covariance(j)
         jac = np.empty((4, _N))
+        base = self._continuous(th, est.candidate)
         for i in range(_N):
-            h = 1e-6 * (1.0 + abs(th[i]))
-            e = np.zeros(_N)
-            e[i] = h
-            jac[:, i] = (self._continuous(th + e, est.candidate) - self._continuous(th - e, est.candidate)) / (2 * h)
+            h = 1e-7 * (1.0 + abs(th[i]))
+            e = th.copy()
+            e[i] += h
+            jac[:, i] = (self._continuous(e, est.candidate) - base) / h
         var = np.einsum("ij,jk,ik->i", jac, cov, jac)
         return {k: (Z95 * math.sqrt(v) if v >= 0 and math.isfinite(v) else math.nan) for k, v in zip(keys, var)}
 

@@ -272,7 +272,7 @@ def run_online(estimator, u, y, *, dt_s: float, t0_s: float = 0.0, every: int = 
                 mapped_keys.extend(extra)
             vals.update({kk: extra.get(kk, math.nan) for kk in mapped_keys})
         if with_iv:
-            ci = estimator.intervals() if est.n_updates else {}
+            ci = estimator.intervals(est) if est.n_updates else {}
             vals.update({f"{kk}_ci95": ci.get(kk, math.nan) for kk in ("b0", "a1", "a0", "delay_s")
                          if keys is None or kk in keys})
         t = t0_s + k * dt_s
