@@ -147,10 +147,11 @@ class BlockIv:
         dd = np.empty((self.n_sets, self.n_params, self.n_params + 1))
         dd[:, :, 0] = mb[:, self.zeta_index, self._t]
         dd[:, :, 1:] = -mb[:, self._zi, self._pi]
-        out = np.einsum("bij,bkl->bijkl", dd, dd)
+        left = dd[:, :, :, None, None]
+        out = left * dd[:, None, None, :, :]
         prev = self._prev_dd
         if prev is not None:
-            cross = np.einsum("bij,bkl->bijkl", dd, prev)
+            cross = left * prev[:, None, None, :, :]
             out += cross
             out += cross.transpose(0, 3, 4, 1, 2)
         self._prev_dd = dd

@@ -728,8 +728,7 @@ class OnlineSopdt:
         # IV fit does not minimise its residual), so the best candidate walks to ⌊delay⌋ of its
         # estimate, one candidate per block, and falls back on the smallest IV residual over the
         # memory when its model does not map to a continuous one.
-        res = iv.window_residuals()
-        self._residuals = res
+        self._residuals = None  # computed when asked for (selection_residuals) or needed below
         if self._gate and iv.n_updates:
             i = self._best
             mapped = discrete_to_sopdt(iv.theta[i] * self._scale, int(self.candidates[i]), dt_s=self.dt_s)
@@ -737,7 +736,7 @@ class OnlineSopdt:
                 j = int(np.clip(math.floor(mapped[3]), self.candidates[0], self.candidates[-1]) - self.candidates[0])
                 self._best = i + int(np.sign(j - i))
             else:
-                self._best = int(np.argmin(res))
+                self._best = int(np.argmin(self.selection_residuals))
         i = self._best
         self._best_theta = iv.theta[i].tolist()
         # the auxiliary model follows the reported model (the candidate whose window holds the
@@ -811,7 +810,10 @@ class OnlineSopdt:
 
     @property
     def selection_residuals(self) -> np.ndarray:
-        """The candidates' windowed least-squares residual sums (the ranking), (B,)."""
+        """The candidates' windowed residual sums, (B,): rls least squares over the selection window (the
+        ranking), iv each candidate's own IV fit over the memory (the fallback of the candidate walk)."""
+        if self._residuals is None:
+            self._residuals = self._iv.window_residuals()
         return self._residuals.copy()
 
     @property

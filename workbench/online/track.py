@@ -6,8 +6,11 @@
 mapping chosen as in ``workbench identify`` (what ``workbench track`` prints).
 
 **Change detection** (:class:`CusumDetector`): Page's CUSUM (Basseville & Nikiforov,
-*Detection of Abrupt Changes*, 1993, sec. 2.2) on the estimator's a-priori prediction
-error. When the plant changes, the error of the model fitted so far grows at once,
+*Detection of Abrupt Changes*, 1993, sec. 2.2) on the error the estimator's ``update()``
+returns: the rls's a-priori prediction error, the iv's output error of its auxiliary
+model (the simulated output of the current model; at several percent of output noise
+the equation error is mostly the noise through A(q) and a change hardly shows in it).
+When the plant changes, the error of the model fitted so far grows at once,
 well before the estimates move. The errors are grouped in blocks (20 ms), and the
 test statistic is the block's log mean square against a reference level σ0²:
 ``z = ln(mean e² / σ0²) − ν`` with drift ``ν = ½ ln κ`` (κ: the smallest variance
@@ -28,6 +31,12 @@ alarm is raised. With ``restart_on_change`` the estimator's covariance is restar
 at the alarm (:meth:`~workbench.online.sopdt.OnlineSopdt.restart`), so data from
 before the change stop biasing the new estimate at once instead of over a few
 memories of the forgetting.
+
+**Estimator, noise, intervals.** ``track`` runs the SOPDT by recursive instrumental
+variables (``estimator="iv"``, :class:`~workbench.online.sopdt.OnlineSopdt`) unless told
+``rls``; with iv every row also carries the 95 % half-widths ``<key>_ci95``
+(:meth:`~workbench.online.sopdt.OnlineSopdt.intervals`) and the diagnostics the online
+output-noise estimate ``noise_std``.
 
 **What** :func:`track` **assumes, from the record's start.** sopdt: the scales of u and
 y (:func:`~workbench.online.sopdt.start_scales`: band-passed RMS over the first
