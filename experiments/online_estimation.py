@@ -630,10 +630,12 @@ reversal, raises {len(tr_e.change_times_s)} alarm(s). The difference to the batc
     if bench is not None:
         s = bench.get("sopdt", {})
         report.text(f"""
-From `reports/bench/online.json` (`python benchmarks/bench_online.py`): the full SOPDT estimator with its
+From `reports/bench/online.json` (`python benchmarks/bench_online.py`): the full SOPDT estimator as
+`workbench track` runs it ({s.get('what', 'OnlineSopdt.update').split(',')[1].strip() if ',' in s.get('what', '') else 'iv'}) with its
 {s.get('candidates', '?')}-candidate delay bank costs a median **{s.get('median_us_per_sample', float('nan')):.1f} µs** per sample
-(99th percentile {s.get('p99_us_per_sample', float('nan')):.0f} µs), a real-time margin of {s.get('realtime_margin', float('nan')):.0f}× against the 1 ms sample period;
-the bank's update against peers doing the same twenty five-parameter updates (exponential
+(99th percentile {s.get('p99_us_per_sample', float('nan')):.0f} µs: the fold every 20 samples), a real-time margin of {s.get('realtime_margin', float('nan')):.0f}× against
+the 1 ms sample period; with the equation-error RLS {bench.get('sopdt_rls', {}).get('median_us_per_sample', float('nan')):.1f} µs;
+the RLS bank's update against peers doing the same twenty five-parameter updates (exponential
 forgetting, answers checked equal to rounding before timing):
 """)
         report.table([{"update of one sample": k, "median (µs)": v["median_us_per_sample"],

@@ -27,6 +27,17 @@ def noisy(model, u, frac, seed):
     return y0 + frac * np.std(y0) * np.random.default_rng(seed + 100).standard_normal(u.size), float(np.std(y0))
 
 
+def switched(models, k0, u):
+    """Exact ZOH difference equations, the coefficients switched at sample ``k0`` (the second plant continues)."""
+    coeffs = [sopdt_discrete(m, dt_s=DT) for m in models]
+    y0 = np.zeros(u.size)
+    for k in range(u.size):
+        num, den = coeffs[0] if k < k0 else coeffs[1]
+        acc = sum(num[j] * u[k - j] for j in range(num.size) if k - j >= 0 and num[j] != 0.0)
+        y0[k] = acc - sum(den[j] * y0[k - j] for j in (1, 2) if k - j >= 0)
+    return y0
+
+
 def excitation(seconds, seed):
     return multisine(fs_hz=1000, period_s=2.0, band_hz=(5, 30), n_periods=seconds // 2, rms=1.0, seed=seed).u
 
@@ -94,15 +105,7 @@ def test_cli_tracks_a_spring_change_at_ten_percent_noise(capsys, tmp_path):
     # a1 within 10 %, the delay within 0.5 ms; no freeze.
     before = reduce(retuned_build().with_spring(180e3)).sopdt()
     ms = excitation(20, 5)
-    k0 = 10_000
-    num_b, den_b = sopdt_discrete(before, dt_s=DT)
-    num_a, den_a = sopdt_discrete(TRUE, dt_s=DT)
-    # the exact switched difference equation: the second plant continues from the first's outputs
-    y0 = np.zeros(ms.size)
-    for k in range(ms.size):
-        num, den = (num_b, den_b) if k < k0 else (num_a, den_a)
-        acc = sum(num[j] * ms[k - j] for j in range(num.size) if k - j >= 0 and num[j] != 0.0)
-        y0[k] = acc - sum(den[j] * y0[k - j] for j in (1, 2) if k - j >= 0)
+    y0 = switched([before, TRUE], 10_000, ms)
     y = y0 + 0.1 * np.std(y0) * np.random.default_rng(7).standard_normal(ms.size)
     path = tmp_path / "spring.csv"
     write_record(path, make_record(np.arange(ms.size) * DT, {"u": ms, "y": y}, band_hz=(5, 30)))
@@ -158,3 +161,22 @@ def test_the_monitor_judges_the_information_of_the_estimators_memory():
     y5, _ = noisy(TRUE, u5, 0.05, 1)
     assert run(u5, y5, estimator="rls").n_updates == 0
     assert run(u5, y5, estimator="iv").n_updates > 0.8 * u5.size
+
+
+def test_the_candidate_walks_to_a_new_delay():
+    # a 7 → 12 ms step of the delay at 6 s (exact switched difference equations, 5 % output noise):
+    # the candidate walks one whole sample per block to ⌊delay⌋ of its own estimate (residuals
+    # do not rank the candidates under noise); measured: detected at 6.0 s, within ¼ sample of
+    # 12 ms 2.1 s later (from 10 s on in the 20 s run)
+    late = Sopdt(TRUE.b0, TRUE.a1, TRUE.a0, 12e-3)
+    ms = excitation(12, 5)
+    y0 = switched([TRUE, late], 6000, ms)
+    y = y0 + 0.05 * np.std(y0) * np.random.default_rng(1).standard_normal(y0.size)
+    tr = track(make_record(np.arange(ms.size) * DT, {"u": ms, "y": y}, band_hz=(5, 30)))
+    assert len(tr.change_times_s) == 1 and abs(tr.change_times_s[0] - 6.0) < 0.1
+    e = tr.estimates
+    before = e[(e["time"] > 3.0) & (e["time"] < 6.0)]
+    after = e[e["time"] > 9.0]
+    assert np.all(np.abs(before["delay_s"] - 7e-3) < 0.25e-3)
+    assert np.all(np.abs(after["delay_s"] - 12e-3) < 0.4e-3) and abs(tr.final["delay_s"] - 12e-3) < 0.25e-3
+    assert tr.final["a0"] == pytest.approx(TRUE.a0, rel=0.02)
