@@ -421,8 +421,9 @@ def _cmd_track(args) -> int:
               + f", nominal b0 {sc.b0:.4g} (built-in knee poles and delay) from the first {sc.window_s:g} s")
     if tr.output_noise_std is not None:
         y_rms = tr.scales.y_rms if tr.scales is not None else float("nan")
-        print(f"estimator {tr.estimator}; output noise (estimated online, white-equivalent): std "
-              f"{tr.output_noise_std:.4g} ({100 * tr.output_noise_std / y_rms:.2g} % of the band-passed output rms)")
+        noise = (f"std {tr.output_noise_std:.4g} in the units of y ({100 * tr.output_noise_std / y_rms:.2g} % of the "
+                 "band-passed output rms)") if math.isfinite(tr.output_noise_std) else "not estimated"
+        print(f"estimator {tr.estimator}; output noise (estimated online, white-equivalent): {noise}")
     elif tr.estimator == "rls":
         _warn("the rls estimator is biased by output noise and gives no intervals (use --estimator iv)")
     if tr.input_delay_s is not None:
