@@ -208,8 +208,10 @@ The spring-change run of the first section (the full knee: cable mode, friction)
 from the start, CUSUM on). "Settles": from the change until the estimate stays within a0 ±{100 * TOLERANCES['a0']:g} %, a1
 ±{100 * TOLERANCES['a1']:g} %, delay ±{1e3 * TOLERANCES['delay_s']:g} ms of the batch fit of the data after the change (low noise), for good. The
 online noise estimate at the end: {1e6 * iv_tr.output_noise_std:.0f} µm (white-equivalent; it holds the knee's unmodelled dynamics
-too). At this noise the prediction error is mostly noise and the CUSUM may not see the change; the
-estimator then adapts over its memory (2.5 s), so it settles in a few seconds rather than a fraction of one.
+too). The CUSUM watches iv's output error (the auxiliary model's simulated output against the
+measured one): on the equation error, which at this noise is mostly the noise through A(q), the change
+went unseen and a0 took 4.3 s (the forgetting's memory) to settle; on the output error it is found at
+{', '.join(f'{t:.2f}' for t in iv_tr.change_times_s) or 'no time'} s and the restart lets the estimate settle within half a second.
 """)
     fig, axes = figure(3, 1, sharex=True, height_in=8.0)
     e, ev = iv_tr.estimates, noisy.runs.get("rls + its monitor")
