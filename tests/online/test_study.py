@@ -30,7 +30,8 @@ def test_noise_sweep_reports_bias_scatter_bound_and_coverage():
     sw = noise_sweep(TRUE, fractions=(0.1,), seeds=range(3), seconds=8, variants=("iv",))
     (p,) = sw.points
     assert p.estimator == "iv" and p.n_runs == 3 and sw.memory_samples == 2500
-    # 8 s (three memories, the start-up forgotten), 10 % noise: |bias| within three scatters, scatter within 3× the bound
+    # 8 s (three memories, the start-up forgotten), 10 % noise: |bias| within three scatters,
+    # scatter within 3× the bound
     # (the study measures at most 1.04× over 8 seeds; 3 seeds give a rough scatter)
     for k in ("b0", "a1", "a0", "delay_s"):
         assert np.isfinite(p.bias[k]) and 0 < p.scatter[k] < 3 * p.crb[k], k

@@ -428,7 +428,8 @@ class OnlineSopdt:
                  u_scale: float = 1.0, y_scale: float = 1.0, noise_std: float = 1.0,
                  prior_relative_std: float = 10.0, curvature_std: float = 0.5, process_noise: float | None = None,
                  max_trace: float | None = None,
-                 excitation_window_s: float | None = None, excitation_threshold: float | None = None, freeze: bool = True,
+                 excitation_window_s: float | None = None, excitation_threshold: float | None = None,
+                 freeze: bool = True,
                  selection_window_s: float = 0.5, check_every: int = 20):
         dt = _check_positive("dt_s", dt_s)
         self.dt_s = dt
@@ -788,7 +789,10 @@ class OnlineSopdt:
         the data determine (A0, A1, tap sum and asymmetry; C the prior's shape), so the
         data before the change weigh no more than a prior of that width centred on the
         old estimate, instead of fading over the RLS memory (which would bias the new
-        estimate for a few memories). The curvature direction is left alone.
+        estimate for a few memories). The curvature direction is left alone. iv: the
+        data before the change keep the weight :data:`IV_RESTART_KEEP` (``relative_std``
+        is not used; the prior's information, the window the monitor judges and the
+        auxiliary model are left as they are).
         """
         rel = _check_positive("relative_std", relative_std)
         if self._iv is not None:
@@ -818,7 +822,7 @@ class OnlineSopdt:
 
     @property
     def bank(self) -> RlsBank:
-        """The RLS bank (read-only use: its θ are scaled by the nominal magnitudes, in normalised units)."""
+        """The RLS bank (read-only use: its θ are scaled by the nominal magnitudes, in normalised units; rls only)."""
         return self._bank
 
     def candidate_theta(self, index: int) -> np.ndarray:

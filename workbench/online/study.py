@@ -175,7 +175,10 @@ TOLERANCES = {"a0": 0.05, "a1": 0.10, "delay_s": 0.5e-3}
 
 def noisy_tracking(u, y, *, dt_s: float, after: Sopdt, change_s: float, fraction: float, seed: int = 0,
                    settle_s: float = 5.0, band_hz=(5.0, 30.0), variants=("iv", "rls + its monitor")) -> NoisyTracking:
-    """The estimators over ``(u, y + noise)``, white noise of ``fraction`` × std(y), as ``workbench track`` runs them."""
+    """The estimators over ``(u, y + noise)``, white noise of ``fraction`` × std(y), as ``workbench track`` runs them.
+
+    ``after``: the model after the change (the reference of the convergence times).
+    """
     u = np.asarray(u, dtype=float)
     y = np.asarray(y, dtype=float)
     sd = float(fraction * np.std(y))
