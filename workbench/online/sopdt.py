@@ -42,10 +42,13 @@ columns with y replaced by an *auxiliary model's* simulated output x̂ (the curr
 reported model driven by the filtered input: noise-free, so uncorrelated with the
 output noise, and as correlated with the regressors as a model can be; Young's
 instrument, Söderström & Stoica, *Instrumental Variable Methods*, 1983). Chosen by
-measurement on the linear plant (8 s multisine, seeds 0-2, white output noise of
-1/5/10/20 % of the output's std): the a1 error of ``rls`` is −3/−14/+8/+59 % (scatter
-4/14/18/16 %; with its monitor it freezes for good from 5 %), of ``iv`` −0.2/−0.5/
-−0.9/−1.6 % (scatter 0.05/0.2/0.5/0.9 %), never frozen. The other two candidates were
+measurement on the linear plant (the ``online-estimation`` study: 8 seeds of 8 s of
+multisine, white output noise of 1/2/5/10/20 % of the output's std, :mod:`.study`):
+the a1 bias of ``rls`` is −2.6/−11/−2.2/+17/+49 % with a scatter of 4/10/11/13/29 %
+(with its monitor it freezes for the whole record from 2-5 %), of ``iv`` −0.12/−0.12/
+−0.12/−0.10/0.00 % with a scatter of 0.06/0.12/0.30/0.62/1.25 %, which is the
+Cramér–Rao bound of a batch fit over the memory (0.06/0.12/0.30/0.60/1.2 %); it
+never freezes there. The other two candidates were
 not implemented: bias-compensated LS needs the covariance of the noise in the
 regressors, here band-passed and differenced (a function of the noise level it would
 first have to estimate without bias), and a recursive prediction-error (output-error)
