@@ -31,8 +31,33 @@ the model (the knee's ~170 Hz cable mode). Both u and y go through the same caus
 band-pass (``band_hz``, default 1-60 Hz, Butterworth): the exact relation between
 them is unchanged (LTI filters commute), the noise power outside the band, which is
 most of it, is removed, and the fit is weighted to the band where the SOPDT holds
-(Ljung, *System Identification*, 2nd ed., sec. 14.4). On the knee's 1 µm LVDT noise
-this takes the bias of a1 from ~+9 % to below 0.1 % (linear plant).
+(Ljung, *System Identification*, 2nd ed., sec. 14.4). It only reduces the bias: on
+the linear plant with 1 µm LVDT noise the a1 error is −5.5 % without it and −0.2 %
+with it, and it grows with the noise (estimator ``rls``, below).
+
+**Estimators** (``estimator=``). ``rls``: the equation-error RLS bank above. ``iv``
+(what ``workbench track`` uses): recursive instrumental variables
+(:mod:`workbench.online.iv`) on the same regression, the instruments the same
+columns with y replaced by an *auxiliary model's* simulated output x̂ (the current
+reported model driven by the filtered input: noise-free, so uncorrelated with the
+output noise, and as correlated with the regressors as a model can be; Young's
+instrument, Söderström & Stoica, *Instrumental Variable Methods*, 1983). Chosen by
+measurement on the linear plant (the ``online-estimation`` study: 8 seeds of 8 s of
+multisine, white output noise of 1/2/5/10/20 % of the output's std, :mod:`.study`):
+the a1 bias of ``rls`` is −2.6/−11/−2.2/+17/+49 % with a scatter of 4/10/11/13/29 %
+(with its monitor it freezes for the whole record from 2-5 %), of ``iv`` −0.12/−0.12/
+−0.12/−0.10/0.00 % with a scatter of 0.06/0.12/0.30/0.62/1.25 %, which is the
+Cramér–Rao bound of a batch fit over the memory (0.06/0.12/0.30/0.60/1.2 %); it
+never freezes there. The other two candidates were
+not implemented: bias-compensated LS needs the covariance of the noise in the
+regressors, here band-passed and differenced (a function of the noise level it would
+first have to estimate without bias), and a recursive prediction-error (output-error)
+method needs a sensitivity filter per candidate per sample and a stability projection,
+and it has local minima; the auxiliary-model IV needs one shared simulation (a few
+float operations a sample) and a linear solve, and is consistent for any output noise
+uncorrelated with the input. The iv bank forgets exponentially over
+:data:`IV_MEMORY_SAMPLES` (2.5 s, the directional RLS's memory); its prior is not
+forgotten (the curvature's stays, as with directional forgetting).
 
 **Delay: bank + sub-sample refinement.** One RLS per whole-sample candidate m (all
 updated in one vectorised call, :class:`~workbench.online.rls.RlsBank`). The
@@ -51,7 +76,22 @@ reported model is the one of the candidate ⌊m + f⌋ whose window holds the es
 (there the three-tap structure is exact). The estimate *is* the delay, in seconds:
 ``delay_s = (m + κ − κ₀)·dt``.
 
-**Excitation.** An :class:`~workbench.online.monitor.ExcitationMonitor` on the best
+**Delay candidate, iv.** Residuals do not rank the candidates under output noise (the
+least-squares ones are mostly noise, an IV fit does not minimise its residual): the
+reported candidate walks, one per block, to ⌊delay⌋ of its own estimate, the window
+whose exact three-tap structure holds it.
+
+**Noise and intervals, iv.** :attr:`OnlineSopdt.output_noise_std` is the output noise
+estimated from the memory's residual (white-equivalent); :meth:`OnlineSopdt.intervals`
+the 95 % half-widths from the bank's sandwich covariance.
+
+**Excitation, iv.** :class:`~workbench.online.monitor.InformationMonitor` on the
+covariance the estimator's own memory gives the reported candidate (normalised by the
+noise through the residuals): the relative standard error of a0, a1, ΣB at most
+:data:`IV_EXCITATION_THRESHOLD` (30 %), of the delay at most
+:data:`IV_DELAY_STD_SAMPLES` (one sample), and instruments that span every direction.
+
+**Excitation, rls.** An :class:`~workbench.online.monitor.ExcitationMonitor` on the best
 candidate's regression judges a0, a1, ΣB (∝ b0) relative to the nominal model's size
 and the tap asymmetry ``(B3 − B1)/ΣB`` (the delay in samples) in absolute terms; while it says
 "not excited" the whole bank freezes (no forgetting, no update), so a run at a single
@@ -79,10 +119,28 @@ import scipy.signal
 
 from ..errors import FitError
 from ..params import REPORT_SOPDT, KneeParams, Sopdt, retuned_build
-from .monitor import ExcitationMonitor, WindowedInformation
+from .iv import BlockIv
+from .monitor import ExcitationMonitor, InformationMonitor, WindowedInformation
 from .rls import SCHEMES, RlsBank
 
-__all__ = ["SopdtEstimate", "StartScales", "OnlineSopdt", "start_scales", "discrete_to_sopdt", "sopdt_to_regression", "to_physical"]
+__all__ = ["SopdtEstimate", "StartScales", "OnlineSopdt", "ESTIMATORS", "start_scales", "discrete_to_sopdt",
+           "sopdt_to_regression", "to_physical"]
+
+#: ``estimator=`` of :class:`OnlineSopdt`: ``rls`` the equation-error RLS bank (biased by output noise),
+#: ``iv`` the recursive instrumental variables (:mod:`workbench.online.iv`).
+ESTIMATORS = ("rls", "iv")
+#: Memory of the iv estimator by default (samples): the directional RLS's n/(1 − μ) at μ = 0.998.
+IV_MEMORY_SAMPLES = 2500
+#: iv: at a detected change the data before it keep this weight (5 % of a memory, some 125 ms of data).
+IV_RESTART_KEEP = 0.05
+#: iv: the largest relative standard error of a0, a1 and the tap sum over the memory still called excited.
+IV_EXCITATION_THRESHOLD = 0.3
+#: iv: the largest standard error of the delay (samples) over the memory still called excited.
+IV_DELAY_STD_SAMPLES = 1.0
+#: iv: blocks in the window before the monitor judges it (the batch-means score of fewer is no covariance).
+_MIN_BLOCKS = 20
+#: Two-sided 95 % normal quantile for the intervals.
+Z95 = 1.959963984540054
 
 _N = 5  # A0, A1, B1, B2, B3
 #: A candidate replaces the best one when its averaged squared prediction error is this much smaller.
@@ -317,8 +375,14 @@ class OnlineSopdt:
         μ or λ of the RLS (default 0.998). Directional forgetting discounts only the
         direction of each new regressor, so its memory is about n/(1 − μ) samples for n
         = 5 parameters: 2500 samples, 2.5 s at 1 kHz (exponential: 1/(1 − λ)).
-    scheme : str
-        RLS scheme (:mod:`workbench.online.rls`); default ``directional``.
+    scheme : str, optional
+        RLS scheme (:mod:`workbench.online.rls`); default ``directional``. ``rls`` only.
+    estimator : {"rls", "iv"}
+        ``rls`` (default here, kept for the controllers built on it) the equation-error
+        RLS bank, biased by output noise; ``iv`` the recursive instrumental variables
+        (module docstring; ``workbench track``'s default), exponential forgetting with
+        ``forgetting`` default ``1 − 1/2500``; ``scheme``, ``process_noise``,
+        ``max_trace`` and ``excitation_window_s`` do not apply to it.
     band_hz : (float, float) or None
         Causal Butterworth band-pass applied to u and y (order 2, i.e. 4 poles);
         None: no prefilter.
@@ -350,9 +414,10 @@ class OnlineSopdt:
         default the prior's trace).
     excitation_window_s : float, optional
         Window of the excitation monitor (default ``selection_window_s``).
-    excitation_threshold : float
-        Largest standard error still called excited (default 0.1): relative for a0,
-        a1 and the tap sum, in samples for the delay.
+    excitation_threshold : float, optional
+        Largest standard error still called excited: rls (default 0.1) relative for a0,
+        a1 and the tap sum, in samples for the delay; iv (default 0.3) relative for a0,
+        a1 and the tap sum, the delay's at most one sample.
     freeze : bool
         Freeze the bank while the monitor says "not excited" (default True).
     selection_window_s : float
@@ -362,14 +427,27 @@ class OnlineSopdt:
     """
 
     def __init__(self, *, dt_s: float, delay_range_s=(0.0, 0.02), forgetting: float | None = None,
-                 scheme: str = "directional", band_hz=(1.0, 60.0), nominal: Sopdt = REPORT_SOPDT,
+                 scheme: str | None = None, estimator: str = "rls", band_hz=(1.0, 60.0), nominal: Sopdt = REPORT_SOPDT,
                  u_scale: float = 1.0, y_scale: float = 1.0, noise_std: float = 1.0,
                  prior_relative_std: float = 10.0, curvature_std: float = 0.5, process_noise: float | None = None,
                  max_trace: float | None = None,
-                 excitation_window_s: float | None = None, excitation_threshold: float = 0.1, freeze: bool = True,
+                 excitation_window_s: float | None = None, excitation_threshold: float | None = None,
+                 freeze: bool = True,
                  selection_window_s: float = 0.5, check_every: int = 20):
         dt = _check_positive("dt_s", dt_s)
         self.dt_s = dt
+        if estimator not in ESTIMATORS:
+            raise ValueError(f"estimator must be one of {', '.join(map(repr, ESTIMATORS))}, got {estimator!r}")
+        self.estimator = estimator
+        if estimator == "iv":
+            if scheme is not None:
+                raise ValueError("scheme applies to estimator 'rls' (iv forgets exponentially over its memory)")
+            if process_noise is not None or max_trace is not None:
+                raise ValueError("process_noise and max_trace apply to estimator 'rls'")
+            if excitation_window_s is not None:
+                raise ValueError("excitation_window_s applies to estimator 'rls' (iv judges its own memory)")
+            scheme = "exponential"
+        scheme = "directional" if scheme is None else scheme
         if scheme not in SCHEMES:
             raise ValueError(f"scheme must be one of {', '.join(map(repr, SCHEMES))}, got {scheme!r}")
         try:
@@ -400,7 +478,7 @@ class OnlineSopdt:
         else:
             if process_noise is not None:
                 raise ValueError("process_noise applies to scheme 'kalman' only")
-            lam = 0.998 if forgetting is None else forgetting
+            lam = (0.998 if estimator == "rls" else 1.0 - 1.0 / IV_MEMORY_SAMPLES) if forgetting is None else forgetting
             if scheme == "none":
                 if forgetting is not None:
                     raise ValueError("forgetting does not apply to scheme 'none'")
@@ -430,6 +508,7 @@ class OnlineSopdt:
         self._bank = RlsBank(b, _N, scheme=scheme, initial_covariance=self._prior_cov, theta0=theta_nom / scale,
                              noise_variance=noise * noise,
                              **rls_opts)
+        self._theta_nom_scaled = theta_nom / scale
 
         # the band-pass prefilter, run on plain floats (a few biquads: cheaper than numpy calls)
         if band_hz is None:
@@ -489,6 +568,8 @@ class OnlineSopdt:
         # estimate is erratic while it straddles a plant change, and the recursive
         # estimate can be wrong and small, which would freeze it for good.
         theta_ref = theta_nom / scale
+        if excitation_threshold is None:
+            excitation_threshold = 0.1 if estimator == "rls" else IV_EXCITATION_THRESHOLD
         self.monitor = ExcitationMonitor(_N, window_samples=win, threshold=excitation_threshold, check_every=check,
                                          combinations=t, scale_combinations=s,
                                          reference_theta=lambda: theta_ref)
@@ -499,6 +580,36 @@ class OnlineSopdt:
         self._best = int(np.argmin(np.abs(self.candidates + 0.5 - nominal.delay_s / dt)))
         self.frozen = True
         self.last_error = math.nan
+        self._x1 = self._x2 = 0.0  # the auxiliary model's simulated (noise-free) filtered output
+        self._iv = None
+        self.last_output_error = math.nan
+        self.change_signal = "equation"
+        if estimator == "iv":
+            self.change_signal = "output"
+            self._setup_iv(sel, theta_ref, t, s, excitation_threshold, noise)
+
+    def _setup_iv(self, sel: float, theta_ref, t, s, threshold: float, noise: float) -> None:
+        """The instrumental-variable bank, its monitor and the auxiliary model (estimator ``iv``)."""
+        memory = 1.0 / (1.0 - self.forgetting)
+        self.memory_samples = memory
+        # z = [ζ0, ζ1, φ0, φ1, B1, B2, B3, t]: the instruments replace y by the auxiliary model's x̂
+        self._iv = BlockIv(self.candidates.size, phi_index=[2, 3, 4, 5, 6], zeta_index=[0, 1, 4, 5, 6], width=8,
+                           memory_samples=memory, prior_information=noise * noise * np.linalg.inv(self._prior_cov),
+                           theta0=self._theta_nom_scaled, block=self.check_every, extra_windows=(sel,))
+        # the delay is judged against IV_DELAY_STD_SAMPLES (the bank's spacing is one sample), the
+        # others relative to their size: the delay row's yardstick is scaled to that at the threshold
+        s = s.copy()
+        s[3] *= IV_DELAY_STD_SAMPLES / threshold
+        self.monitor = InformationMonitor(combinations=t, scale_combinations=s, reference_theta=theta_ref,
+                                          threshold=threshold, check_every=self.check_every, window_samples=memory)
+        self._aux_index = self._best
+        self._aux_theta = [float(v) for v in self._theta_nom_scaled]
+        self._best_theta = list(self._aux_theta)
+        self._gate = False
+        # the band-pass's impulse response, for the noise gain of the equation error
+        imp = np.zeros(int(round(10.0 / self.band_hz[0] / self.dt_s)) if self._sos else 1)
+        imp[0] = 1.0
+        self._bp_impulse = scipy.signal.sosfilt(_bandpass_sos(self.band_hz, self.dt_s), imp) if self._sos else imp
 
     # --- per sample ------------------------------------------------------------------------
     def _filter(self, x: float, states) -> float:
@@ -510,7 +621,16 @@ class OnlineSopdt:
         return x
 
     def update(self, u: float, y: float) -> float:
-        """One sample; returns the best candidate's a-priori prediction error (of Δ²y_f/dt², in y_scale/s²)."""
+        """One sample; returns the error a change detector should watch (NaN during the start-up).
+
+        rls: the best candidate's a-priori prediction error (of Δ²y_f/dt², in y_scale/s²).
+        iv: the auxiliary model's output error ``y_f − x̂`` (units of y): the equation
+        error is the output noise through A(q), which amplifies its high frequencies, so
+        at some percent of output noise a change of the plant hardly shows in it; in the
+        simulated output it does (a CUSUM on it finds the 180e3 → 70.6e3 N/m spring change
+        at 10 % output noise, which it misses on the equation error). The equation error
+        is :attr:`last_error`.
+        """
         u, y = float(u), float(y)
         if not (math.isfinite(u) and math.isfinite(y)):
             raise ValueError(f"non-finite sample (u = {u}, y = {y})")
@@ -526,6 +646,8 @@ class OnlineSopdt:
         yf = self._filter(y, self._zy) if self._sos else y
         L, p = self._hist, self._pos
         e_best = math.nan
+        if self._iv is not None:
+            return self._update_iv(uf, yf, L, p)
         if self._n_seen >= self._warmup:
             y1, y2 = self._y1, self._y2
             phi = self._phi
@@ -557,6 +679,89 @@ class OnlineSopdt:
         self.last_error = e_best
         return e_best
 
+    def _update_iv(self, uf: float, yf: float, L: int, p: int) -> float:
+        e_best = math.nan
+        if self._n_seen >= self._warmup:
+            y1, y2, x1, x2 = self._y1, self._y2, self._x1, self._x2
+            iv = self._iv
+            row = iv.row()
+            s0, s1 = self._s0, self._s1
+            row[:, 0] = s0 * x1
+            row[:, 1] = s1 * (x1 - x2)
+            f0, f1 = s0 * y1, s1 * (y1 - y2)
+            row[:, 2] = f0
+            row[:, 3] = f1
+            taps = row[:, 4:7]
+            np.multiply(self._ubuf[self._tap_index[p]], self._tap_scale, out=taps)
+            target = (yf - 2.0 * y1 + y2) * self._inv_dt2
+            row[:, 7] = target
+            tb = taps[self._best].tolist()
+            th = self._best_theta
+            e_best = target - (th[0] * f0 + th[1] * f1 + th[2] * tb[0] + th[3] * tb[1] + th[4] * tb[2])
+            # the auxiliary model one step on: x̂ = 2x̂₁ − x̂₂ + dt²·(ζᵀθ_aux), from the filtered input
+            ta = tb if self._aux_index == self._best else taps[self._aux_index].tolist()
+            ax = self._aux_theta
+            x = 2.0 * x1 - x2 + (ax[0] * s0 * x1 + ax[1] * s1 * (x1 - x2) + ax[2] * ta[0] + ax[3] * ta[1]
+                                 + ax[4] * ta[2]) / self._inv_dt2
+            self._x2, self._x1 = x1, x
+            output_error = yf - x
+            self.frozen = not self._gate
+            self._n_seen += 1
+            if iv.push():
+                self._fold_iv()
+        else:
+            self._n_seen += 1
+            self._x2, self._x1 = self._x1, yf  # start the auxiliary model on the measured output
+        self._ubuf[p] = uf
+        self._ubuf[p + L] = uf
+        self._pos = (p + 1) % L
+        self._y2, self._y1 = self._y1, yf
+        self.last_error = e_best
+        if e_best == e_best:
+            self.last_output_error = output_error * self.y_scale
+            if self.change_signal == "output":
+                return self.last_output_error
+        return e_best
+
+    def _fold_iv(self) -> None:
+        """Every ``check_every`` samples: fold the block in, re-rank, refresh the auxiliary model, re-assess."""
+        iv = self._iv
+        iv.fold(update=self._gate)
+        # The candidate: the one whose window holds its own delay estimate. Residuals do not rank
+        # the candidates under output noise (the least-squares ones are mostly noise and biased, an
+        # IV fit does not minimise its residual), so the best candidate walks to ⌊delay⌋ of its
+        # estimate, one candidate per block, and falls back on the smallest IV residual over the
+        # memory when its model does not map to a continuous one.
+        self._residuals = None  # computed when asked for (selection_residuals) or needed below
+        if self._gate and iv.n_updates:
+            i = self._best
+            mapped = discrete_to_sopdt(iv.theta[i] * self._scale, int(self.candidates[i]), dt_s=self.dt_s)
+            if mapped[4]:
+                j = int(np.clip(math.floor(mapped[3]), self.candidates[0], self.candidates[-1]) - self.candidates[0])
+                self._best = i + int(np.sign(j - i))
+            else:
+                self._best = int(np.argmin(self.selection_residuals))
+        i = self._best
+        self._best_theta = iv.theta[i].tolist()
+        # the auxiliary model follows the reported model (the candidate whose window holds the
+        # delay) while it is a stable one; before the first update the window's own fit (else the
+        # instruments would stay the nominal model's, poor ones, and the monitor would never see
+        # the information that would let the estimator start)
+        theta = iv.theta if (iv.n_updates and self._gate) else iv.window_theta
+        est = self.estimate() if (iv.n_updates and self._gate) else None
+        if est is None:
+            mapped = discrete_to_sopdt(theta[i] * self._scale, int(self.candidates[i]), dt_s=self.dt_s)
+            ok, j = mapped[4] and mapped[1] > 0, i
+        else:
+            ok, j = est.valid and est.a1 > 0, int(est.candidate - self.candidates[0])
+        if ok:
+            self._aux_index, self._aux_theta = j, theta[j].tolist()
+        # the batch-means score needs many blocks before it is a covariance (one block gives a rank-one S)
+        if iv.window_weight >= _MIN_BLOCKS * self.check_every:
+            self.monitor.assess(iv.covariance(i, window=True), iv.residual_mean_square(i, window=True),
+                                spans=iv.instrument_rank_ok(i))
+        self._gate = not (self.freeze and not self.monitor.excited)
+
     def _rank(self) -> None:
         """Re-rank the candidates by their windowed least-squares residual (every ``check_every`` samples).
 
@@ -587,16 +792,23 @@ class OnlineSopdt:
         the data determine (A0, A1, tap sum and asymmetry; C the prior's shape), so the
         data before the change weigh no more than a prior of that width centred on the
         old estimate, instead of fading over the RLS memory (which would bias the new
-        estimate for a few memories). The curvature direction is left alone.
+        estimate for a few memories). The curvature direction is left alone. iv: the
+        data before the change keep the weight :data:`IV_RESTART_KEEP` (``relative_std``
+        is not used; the prior's information, the window the monitor judges and the
+        auxiliary model are left as they are).
         """
         rel = _check_positive("relative_std", relative_std)
+        if self._iv is not None:
+            # iv: the old data weigh IV_RESTART_KEEP of a memory (the prior's information stays as it is)
+            self._iv.restart(IV_RESTART_KEEP)
+            return
         self._bank.restart(rel * rel * self._restart_shape, add=True)
 
     # --- read-out ----------------------------------------------------------------------------
     @property
     def n_updates(self) -> int:
         """Samples that updated the bank (frozen samples not counted)."""
-        return self._bank.n_updates
+        return self._bank.n_updates if self._iv is None else self._iv.n_updates
 
     @property
     def best_candidate(self) -> int:
@@ -605,17 +817,80 @@ class OnlineSopdt:
 
     @property
     def selection_residuals(self) -> np.ndarray:
-        """The candidates' windowed least-squares residual sums (the ranking), (B,)."""
+        """The candidates' windowed residual sums, (B,): rls least squares over the selection window (the
+        ranking), iv each candidate's own IV fit over the memory (the fallback of the candidate walk)."""
+        if self._residuals is None:
+            self._residuals = self._iv.window_residuals()
         return self._residuals.copy()
 
     @property
     def bank(self) -> RlsBank:
-        """The RLS bank (read-only use: its θ are scaled by the nominal magnitudes, in normalised units)."""
+        """The RLS bank (read-only use: its θ are scaled by the nominal magnitudes, in normalised units; rls only)."""
         return self._bank
 
     def candidate_theta(self, index: int) -> np.ndarray:
         """Regression parameters [A0, A1, B1, B2, B3] of bank entry ``index`` (taps for u/u_scale → y/y_scale)."""
-        return self._bank._theta[index] * self._scale
+        th = self._bank._theta[index] if self._iv is None else self._iv.theta[index]
+        return th * self._scale
+
+    @property
+    def output_noise_std(self) -> float:
+        """The output noise's standard deviation, white-equivalent, in the units of y (iv; NaN before any update).
+
+        The equation error of the true model is the band-passed output noise through
+        ``A(q) = Δ²/dt² + A1·Δq⁻¹/dt + A0·q⁻¹``, so the mean square residual of the
+        reported candidate's fit over the memory (at its current θ, exact from the
+        moments), divided by the noise gain ``Σ(a ∗ h)²`` of A and the band-pass h
+        together, is the variance of a white sensor noise that would give it. Model
+        error (right after a change, dynamics beyond the SOPDT) counts as noise too.
+        """
+        if self._iv is None or not self.n_updates:
+            return math.nan
+        est = self.estimate()
+        j = int(est.candidate - self.candidates[0])
+        ms = self._iv.residual_mean_square(j, window=True)
+        a0, a1 = (float(v) for v in self._iv.window_theta[j, :2] * self._scale[:2])
+        dt = self.dt_s
+        c = [1.0 / dt**2, -2.0 / dt**2 + a0 + a1 / dt, 1.0 / dt**2 - a1 / dt]
+        g = scipy.signal.lfilter(c, [1.0], self._bp_impulse)
+        gain = float(np.sum(g * g))
+        if not (math.isfinite(ms) and gain > 0):
+            return math.nan
+        return math.sqrt(ms / gain) * self.y_scale
+
+    def _continuous(self, theta_scaled, m: int) -> np.ndarray:
+        b0, a1, a0, delay, _ = discrete_to_sopdt(theta_scaled * self._scale, m, dt_s=self.dt_s)
+        return np.array([b0 * self._b0_unit, a1, a0, delay * self.dt_s])
+
+    def intervals(self, estimate: SopdtEstimate | None = None) -> dict[str, float]:
+        """Half-widths of 95 % intervals of ``b0``, ``a1``, ``a0``, ``delay_s`` (iv; NaN for rls or before updates).
+
+        The sandwich covariance of the reported candidate's regression parameters over
+        the memory (:class:`~workbench.online.iv.BlockIv`: scaled by the residuals, so by
+        the noise), mapped to the continuous parameters by the Jacobian of
+        :func:`discrete_to_sopdt` (forward differences, steps 1e-7 of the scaled
+        parameters, which are O(1)), times 1.96. ``estimate``: the current
+        :meth:`estimate` if the caller has it (saves recomputing it).
+        """
+        keys = ("b0", "a1", "a0", "delay_s")
+        nan = {k: math.nan for k in keys}
+        if self._iv is None or not self.n_updates:
+            return nan
+        est = self.estimate() if estimate is None else estimate
+        if not est.valid:
+            return nan
+        j = int(est.candidate - self.candidates[0])
+        th = self._iv.theta[j]
+        cov = self._iv.covariance(j)
+        jac = np.empty((4, _N))
+        base = self._continuous(th, est.candidate)
+        for i in range(_N):
+            h = 1e-7 * (1.0 + abs(th[i]))
+            e = th.copy()
+            e[i] += h
+            jac[:, i] = (self._continuous(e, est.candidate) - base) / h
+        var = np.einsum("ij,jk,ik->i", jac, cov, jac)
+        return {k: (Z95 * math.sqrt(v) if v >= 0 and math.isfinite(v) else math.nan) for k, v in zip(keys, var)}
 
     def estimate(self) -> SopdtEstimate:
         """The current continuous model and delay (see the module docstring for which candidate)."""
