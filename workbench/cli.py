@@ -314,10 +314,13 @@ def _cmd_identify(args) -> int:
     rec = read_any(args.data, input=args.input, output=args.output)
     _record_warnings(rec, args)
     band = _band(args.band)
+    if args.model != "arx" and (args.no_prefilter or args.estimator is not None):
+        raise WorkbenchError("--no-prefilter and --estimator apply to the arx model")
     ident = identify_record(rec, model=args.model, band_hz=band,
                             stiffness_nm_per_rad=args.stiffness, spring_n_per_m=args.spring,
                             input_gain_nm_per_a=args.input_gain, no_stiffness=args.no_stiffness,
-                            progress=_show_progress(args, rec.n_samples))
+                            progress=_show_progress(args, rec.n_samples), prefilter=not args.no_prefilter,
+                            estimator=args.estimator or "ls")
     print(f"{args.data}: {rec.n_samples} samples at {rec.fs_hz:g} Hz, input '{rec.input}', output '{rec.output}'")
     print("\n".join(_summary_lines(ident)))
     for w in ident.warnings:
@@ -326,6 +329,51 @@ def _cmd_identify(args) -> int:
         atomic_write_json(args.json, {"model": ident.kind, "data": str(args.data), **ident.values,
                                       "warnings": list(ident.warnings)})
         print(f"wrote {args.json}")
+    return 0
+
+
+def _cmd_validate(args) -> int:
+    import json
+
+    from .data import read_any
+    from .errors import DataError
+    from .files import atomic_write_all, json_bytes
+    from .ident.validate import check_model, validate
+
+    _check_outputs(args, ("--plot", args.plot), ("--json", args.json))
+    try:
+        text = Path(args.model).read_text(encoding="utf-8")
+    except (OSError, UnicodeDecodeError) as exc:
+        raise DataError(f"cannot read the model file ({getattr(exc, 'strerror', None) or exc})", path=args.model) from None
+    try:
+        saved = json.loads(text)
+    except json.JSONDecodeError as exc:
+        raise DataError(f"not a workbench model file (not JSON: {exc.msg} at line {exc.lineno})", path=args.model) from None
+    m = check_model(saved, path=args.model)
+    rec = read_any(args.data, input=m["input"], output=m["output"])
+    _record_warnings(rec, args)
+    v = validate(m, rec, init_window=args.init_window, path=args.model)
+    unit = rec.units.get(rec.output, "")
+    print(f"{args.data}: {m['model']} model from {args.model} simulated free-run from rest on '{rec.input}' "
+          f"({rec.n_samples} samples at {rec.fs_hz:g} Hz, intersample {rec.intersample})")
+    print(f"  fit = {v.fit_percent:.2f} %, rms = {v.rms:.4g} {unit}".rstrip()
+          + f" over {v.n_samples} samples after an init window of {v.init_window}")
+    for w in v.warnings:
+        _warn(f"{args.data}: {w}")
+    files = []
+    if args.plot is not None:
+        from .report import overlay, png_bytes
+
+        fig, _ = overlay(v.t, v.y, [{"y": v.y_sim, "label": f"{m['model']} (fit {v.fit_percent:.1f} %)"}],
+                         init_window=v.init_window, title=f"{Path(args.model).name} on {Path(args.data).name}",
+                         y_label=f"{rec.output} ({unit})" if unit else rec.output)
+        files.append((args.plot, png_bytes(fig)))
+    if args.json is not None:
+        files.append((args.json, json_bytes({**v.to_dict(), "model_file": str(args.model), "data": str(args.data)})))
+    atomic_write_all(files)
+    for flag, path in (("--plot", args.plot), ("--json", args.json)):
+        if path is not None:
+            print(f"wrote {path}")
     return 0
 
 
@@ -366,6 +414,17 @@ def _cmd_retune(args) -> int:
         })
         print(f"wrote {args.json}")
     return 0
+
+
+def _whole(text: str) -> int:
+    """argparse type: a whole number >= 0."""
+    try:
+        v = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"'{text}' is not a whole number") from None
+    if v < 0:
+        raise argparse.ArgumentTypeError(f"must be >= 0, got {v}")
+    return v
 
 
 def _count_arg(text: str) -> int:
@@ -532,10 +591,25 @@ def build_parser() -> argparse.ArgumentParser:
     known.add_argument("--input-gain", type=_input_gain, default=None, metavar="G",
                        help="known current-to-torque gain, N·m/A (sopdt mapping; physical: scales the input)")
     s.add_argument("--no-stiffness", action="store_true", help="physical model without the K q term (rigid joint)")
-    s.add_argument("--json", type=Path, default=None, metavar="PATH", help="write the estimates as a flat JSON object")
+    s.add_argument("--no-prefilter", action="store_true",
+                   help="arx: no prefilter to the excited band (default: band-pass when the band is known or found)")
+    s.add_argument("--estimator", choices=["ls", "iv"], default=None,
+                   help="arx: least squares (default) or instrumental variables (iv4-like, for output noise)")
+    s.add_argument("--json", type=Path, default=None, metavar="PATH",
+                   help="write the estimates as a flat JSON object (what 'workbench validate' reads)")
     s.add_argument("--force", action="store_true", help="overwrite an existing --json file")
     s.add_argument("--quiet", action="store_true", help="no progress bar (shown on a terminal for records over 200 000 samples)")
     s.set_defaults(func=_cmd_identify)
+
+    s = sub.add_parser("validate", help="simulate a saved model (identify --json) free-run on another record and score it")
+    s.add_argument("model", type=Path, metavar="MODEL.json")
+    s.add_argument("data", type=Path)
+    s.add_argument("--init-window", type=_whole, default=None, metavar="N",
+                   help="samples not scored at the start (default: until the model's slowest mode decays to 1 %%)")
+    s.add_argument("--plot", type=Path, default=None, metavar="PATH.png", help="measured vs simulated output")
+    s.add_argument("--json", type=Path, default=None, metavar="PATH", help="write rms, fit_percent, n_samples, ...")
+    s.add_argument("--force", action="store_true", help="overwrite existing --plot/--json files")
+    s.set_defaults(func=_cmd_validate)
 
     s = sub.add_parser("retune", help="identify a new open-loop record and redesign LQG and PID with the same weights")
     s.add_argument("data", type=Path)

@@ -25,7 +25,7 @@ import numpy as np  # noqa: E402
 from .errors import ExistsError, WorkbenchError  # noqa: E402
 from .files import atomic_write_bytes, atomic_write_json, atomic_write_text, to_jsonable  # noqa: E402
 
-__all__ = ["Report", "STYLE", "figure", "bode", "claim_dir", "check_index", "write_index", "fmt"]
+__all__ = ["Report", "STYLE", "figure", "bode", "overlay", "png_bytes", "claim_dir", "check_index", "write_index", "fmt"]
 
 GENERATOR = "workbench"
 
@@ -86,6 +86,43 @@ def bode(curves: Sequence[Mapping[str, Any]], *, title: str = "", band_hz: tuple
         if title:
             ax_m.set_title(title)
     return fig, (ax_m, ax_p)
+
+
+def overlay(t, y, curves: Sequence[Mapping[str, Any]], *, init_window: int = 0, title: str = "",
+            y_label: str = "output", max_points: int = 20000):
+    """Measured output against simulated ones, over time, with the errors below.
+
+    ``curves``: ``{"y": array, "label": str}`` each. Samples before ``init_window`` are
+    shaded (not scored). Long records are thinned to about ``max_points`` for drawing.
+    """
+    t, y = np.asarray(t, dtype=float), np.asarray(y, dtype=float)
+    step = max(1, t.size // max_points)
+    fig, (ax_y, ax_e) = figure(2, 1, sharex=True)
+    with plt.rc_context(STYLE):
+        ax_y.plot(t[::step], y[::step], color="0.2", lw=1.0, label="measured")
+        for c in curves:
+            ys = np.asarray(c["y"], dtype=float)
+            (line,) = ax_y.plot(t[::step], ys[::step], lw=1.0, label=c["label"])
+            ax_e.plot(t[::step], (y - ys)[::step], lw=0.8, color=line.get_color())
+        if init_window > 0:
+            for ax in (ax_y, ax_e):
+                ax.axvspan(t[0], t[min(init_window, t.size - 1)], color="0.9", zorder=0)
+        ax_y.set_ylabel(y_label)
+        ax_e.set_ylabel("measured − simulated")
+        ax_e.set_xlabel("time (s)")
+        ax_y.legend(loc="best")
+        if title:
+            ax_y.set_title(title)
+    return fig, (ax_y, ax_e)
+
+
+def png_bytes(fig) -> bytes:
+    """The figure as PNG bytes (for an atomic write), and closed."""
+    buf = io.BytesIO()
+    with plt.rc_context(STYLE):
+        fig.savefig(buf, format="png")
+    plt.close(fig)
+    return buf.getvalue()
 
 
 def fmt(x: Any, digits: int = 4) -> str:

@@ -32,6 +32,9 @@ from ..errors import DataError, FitError
 __all__ = [
     "ArxModel",
     "arx",
+    "arx_iv",
+    "excited_band",
+    "prefilter_sos",
     "fit_percent",
     "ResidualTests",
     "residual_tests",
@@ -328,6 +331,125 @@ class ArxModel:
         f = np.atleast_1d(np.asarray(f_hz, dtype=float))
         _, h = scipy.signal.freqz(self.b_delayed, self.a, worN=f, fs=1.0 / self.dt_s)
         return h
+
+
+def arx_iv(u, y, *, na: int, nb: int, nk: int, dt_s: float, iterations: int = 2) -> ArxModel:
+    """Instrumental-variable ARX estimate, in the spirit of MATLAB's ``iv4`` (Ljung 1999, sec. 15.3).
+
+    Equation-error least squares is biased when the noise is not ``e/A`` (output noise,
+    a coloured disturbance); instruments correlated with the input but not with the noise
+    remove the bias:
+
+    1. instruments ``z = [-x[k-1..k-na], u[k-nk..]]`` with ``x`` the noise-free simulated
+       output of a long FIR model (:data:`_IV_FIR_TAPS` taps from ``nk``, unbiased by any
+       noise); ``theta = (Z'Phi)^-1 Z'y``;
+    2. the same with ``x = q^-nk B/A u`` from the current estimate;
+    3. an AR model ``L`` of order ``na + nb`` of the equation error ``A y - B u`` is fitted
+       and ``u``, ``y`` and ``x`` are filtered by ``L`` (it whitens the error, the optimal
+       prefilter of the IV estimate), and step 2 is repeated;
+
+    steps 2-3 ``iterations`` times. A step whose A(q) is unstable is not taken (the
+    instruments would diverge). ``noise_var`` is the equation error's variance and ``cov``
+    the IV covariance ``s^2 (Z'Phi)^-1 Z'Z (Phi'Z)^-1`` of the last step.
+    """
+    na, nb, nk = whole_number("na", na, 0), whole_number("nb", nb, 1), whole_number("nk", nk, 0)
+    it = whole_number("iterations", iterations, 1)
+    m = arx(u, y, na=na, nb=nb, nk=nk, dt_s=dt_s)
+    if na == 0:  # no output regressor: LS is already consistent
+        return m
+    u, y = _data(u, y)
+    start = _max_lag(na, nb, nk)
+    d = na + nb
+    ylags, ulags = range(1, na + 1), range(nk, nk + nb)
+    filt = np.ones(1)
+    # the first instruments come from a long FIR model (no output regressors, so unbiased
+    # whatever the noise): an equation-error LS start can be so biased by output noise that
+    # its simulated output is a poor instrument and the IV step goes unstable
+    # (minimum-norm: a band-limited input leaves a long FIR rank-deficient, yet its fitted
+    # output, all the instruments need, is well defined)
+    n_fir = int(min(_IV_FIR_TAPS, max(nb, (u.size - nk) // 20)))
+    s_fir = nk + n_fir - 1
+    g = np.linalg.lstsq(_lagged(u, range(nk, nk + n_fir), s_fir), y[s_fir:], rcond=1e-6)[0]
+    x = scipy.signal.lfilter(np.concatenate([np.zeros(nk), g]), [1.0], u)
+    for _ in range(it):
+        uf, yf, xf = (scipy.signal.lfilter(filt, [1.0], v) for v in (u, y, x))
+        s0 = start + filt.size - 1  # rows where the filtered lags are defined
+        phi = np.hstack([-_lagged(yf, ylags, s0), _lagged(uf, ulags, s0)])
+        z = np.hstack([-_lagged(xf, ylags, s0), _lagged(uf, ulags, s0)])
+        zphi = z.T @ phi
+        try:
+            theta = np.linalg.solve(zphi, z.T @ yf[s0:])
+        except np.linalg.LinAlgError:
+            break
+        a_new = np.concatenate([[1.0], theta[:na]])
+        if np.max(np.abs(np.roots(a_new))) >= 1.0:
+            break
+        e = yf[s0:] - phi @ theta
+        noise_var = float(e @ e) / (e.size - d)
+        zi = np.linalg.inv(zphi)
+        cov = noise_var * zi @ (z.T @ z) @ zi.T
+        m = ArxModel(na=na, nb=nb, nk=nk, a=_readonly(a_new), b=_readonly(theta[na:]), dt_s=m.dt_s,
+                     noise_var=noise_var, cov=_readonly(cov), n_samples=int(e.size))
+        x = scipy.signal.lfilter(m.b_delayed, m.a, u)
+        # the equation error of the new model on the unfiltered data, and its AR whitening filter
+        w = scipy.signal.lfilter(m.a, [1.0], y) - scipy.signal.lfilter(m.b_delayed, [1.0], u)
+        w = w[start:]
+        p = d
+        if w.size > 10 * p:
+            lag = np.column_stack([w[p - j : w.size - j] for j in range(1, p + 1)])
+            c = np.linalg.lstsq(lag, w[p:], rcond=None)[0]
+            cand = np.concatenate([[1.0], -c])
+            filt = cand if np.max(np.abs(np.roots(cand))) < 1.0 else np.ones(1)
+    return m
+
+
+def excited_band(u, *, fs_hz: float, band_hz=None) -> tuple[float, float] | None:
+    """The input's excited band (Hz): ``band_hz`` if given (the sidecar's), else where the
+    input's Welch spectrum lies within :data:`EXCITED_DB` dB of its peak.
+
+    None when that is (nearly) the whole band from DC to 0.8 Nyquist: nothing to prefilter.
+    """
+    if band_hz is not None:
+        lo, hi = (float(v) for v in band_hz)
+        return (lo, hi)
+    u = np.asarray(u, dtype=float)
+    f, p = scipy.signal.welch(u - u.mean(), fs=fs_hz, nperseg=min(u.size, 2048))
+    if not np.any(p > 0):
+        return None
+    on = p >= 10 ** (-EXCITED_DB / 10) * p.max()
+    lo, hi = float(f[on].min()), float(f[on].max())
+    if lo <= 2 * f[1] and hi >= 0.8 * fs_hz / 2:
+        return None
+    return (lo, hi)
+
+
+#: Taps of the FIR model whose simulated output gives :func:`arx_iv` its first instruments.
+_IV_FIR_TAPS = 64
+#: Spectrum level (dB below the peak) that still counts as excited (:func:`excited_band`).
+EXCITED_DB = 20.0
+#: The prefilter passes the excited band widened by this factor at each end (its edges
+#: then sit in the flat part of the Butterworth response).
+PREFILTER_MARGIN = 1.5
+
+
+def prefilter_sos(band_hz, *, fs_hz: float, order: int = 4) -> tuple[np.ndarray, tuple[float, float]]:
+    """Butterworth band-pass (second-order sections) over the excited band widened by
+    :data:`PREFILTER_MARGIN`, a low-pass if it reaches 0, a high-pass if it reaches 0.45 fs;
+    returns ``(sos, (lo, hi))`` with the band edges used (0 or Nyquist where open).
+
+    Applied zero-phase (``sosfiltfilt``) to input and output alike, it leaves ``y = G u``
+    unchanged and removes the unexcited band, where equation-error LS would otherwise fit
+    the noise (Ljung 1999, sec. 14.4).
+    """
+    lo, hi = band_hz[0] / PREFILTER_MARGIN, band_hz[1] * PREFILTER_MARGIN
+    nyq = fs_hz / 2
+    if hi >= 0.9 * nyq and lo <= 0:
+        raise ValueError("the band covers everything: no prefilter")
+    if hi >= 0.9 * nyq:
+        return scipy.signal.butter(order, lo, btype="highpass", fs=fs_hz, output="sos"), (lo, nyq)
+    if lo <= 0:
+        return scipy.signal.butter(order, hi, btype="lowpass", fs=fs_hz, output="sos"), (0.0, hi)
+    return scipy.signal.butter(order, [lo, hi], btype="bandpass", fs=fs_hz, output="sos"), (lo, hi)
 
 
 def _simulate_fitted_state(b: np.ndarray, a: np.ndarray, u: np.ndarray, y: np.ndarray) -> np.ndarray:

@@ -6,21 +6,22 @@ here, only the choices a user would otherwise repeat (which periods validate, wh
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from typing import Any
 
 import numpy as np
 import pandas as pd
+import scipy.signal
 
 from ..data import Record
 from ..errors import FitError
 from ..params import KneeParams, retuned_build
-from .arx import ArxModel, _fit_from_grid, _select, arx, arx_select, fit_percent, residual_tests, split_periods
+from .arx import ArxModel, _fit_from_grid, _select, arx, fit_percent, residual_tests
 from .frf import record_transient_periods
 from .sopdt import MIN_FIT_PERCENT, WHITENESS_ALPHA, SopdtFit, fit_sopdt
 
 __all__ = ["Identification", "identify_arx", "identify_sopdt", "identify_physical", "identify_record", "arx_warnings",
-           "MODELS"]
+           "record_context", "MODELS"]
 
 MODELS = ("sopdt", "arx", "physical")
 
@@ -99,46 +100,94 @@ def identify_sopdt(record: Record, *, band_hz=None, stiffness_nm_per_rad=None, s
     return Identification(kind="sopdt", fitted=(fit, phys), values=values, warnings=fit.warnings)
 
 
-def identify_arx(record: Record, *, progress: bool = False) -> Identification:
-    """ARX with order and delay chosen by simulation fit on held-out periods (periodic records) or by AIC.
+ESTIMATORS = ("ls", "iv")
+
+
+def identify_arx(record: Record, *, prefilter: bool = True, estimator: str = "ls",
+                 progress: bool = False) -> Identification:
+    """ARX with the means removed (stored and re-applied), prefiltered to the excited band,
+    order and delay chosen on a held-out part of the record.
+
+    * Offsets: the estimation part's means ``u_offset``, ``y_offset`` are removed before the
+      fit; the model is ``y = y_offset + q^-nk B/A (u - u_offset)``.
+    * Prefilter (``prefilter``): the same zero-phase Butterworth on input and output over the
+      excited band (:func:`.arx.excited_band`: the sidecar's ``band_hz``, else from the
+      input's spectrum; none for a broadband input such as a PRBS); ``prefilter_hz`` records it.
+    * Held-out data: a periodic record's last periods (a quarter of those after the
+      transient), else the last quarter after the first 10 %. AIC's and BIC's best
+      :data:`ARX_SHORTLIST` on the estimation part are simulated on the held-out part
+      (prefiltered alike) and the simplest within :data:`ARX_FIT_TOLERANCE` points of the
+      best fit is taken. The reported ``fit_percent`` is on the held-out part, unfiltered.
+    * ``estimator``: ``ls`` (least squares) or ``iv`` (:func:`.arx.arx_iv`, for noise that is
+      not ``e/A``, e.g. output noise), used for the shortlisted candidates and the model.
 
     ``progress`` shows a progress bar on stderr over the factorisation and the validation runs.
     """
     from tqdm import tqdm
 
-    u, y, dt = np.asarray(record.u), np.asarray(record.y), record.dt_s
+    from .arx import arx_iv, excited_band, prefilter_sos
+
+    if estimator not in ESTIMATORS:
+        raise FitError(f"unknown ARX estimator {estimator!r} (expected one of {', '.join(ESTIMATORS)})")
+    u, y, dt = np.asarray(record.u, dtype=float), np.asarray(record.y, dtype=float), record.dt_s
+    n = u.size
     tp = record_transient_periods(record) if record.period_samples else 0
     if record.period_samples and record.n_periods - tp >= 3:
         n_val = max(1, (record.n_periods - tp) // 4)
-        s = split_periods(record, estimation_periods=record.n_periods - tp - n_val, transient_periods=tp)
-        # AIC ranks the whole grid cheaply (one factorisation); only its best few are
-        # simulated on the held-out periods, which is what costs time
-        sel, grid = _select(s.u_est, s.y_est, dt_s=dt, criterion="aic", u_val=None, y_val=None, progress=progress,
-                            **ARX_GRID)
-        ranked = sel.table.dropna(subset=["aic"])
-        short = pd.concat([ranked.nsmallest(ARX_SHORTLIST, "aic"), ranked.nsmallest(ARX_SHORTLIST, "bic")])
-        short = short.drop_duplicates(subset=["na", "nb", "nk"])
-        cands = []
-        for na, nb, nk in tqdm(list(short[["na", "nb", "nk"]].itertuples(index=False)), desc="ARX validation",
-                               unit="model", leave=False, disable=not progress):
-            structure = dict(na=int(na), nb=int(nb), nk=int(nk))
-            # a long record's grid factor gives each candidate's own fit without another pass over the data
-            cand = (arx(s.u_est, s.y_est, dt_s=dt, **structure) if grid is None
-                    else _fit_from_grid(grid, s.u_est, s.y_est, dt=dt, **structure))
-            cands.append((fit_percent(s.y_val, cand.simulate(s.u_val, fit_initial_to=s.y_val)), cand))
-        # parsimony: band-limited data let many orders fit equally well; among those within
-        # ARX_FIT_TOLERANCE points of the best, take the fewest parameters, then the smallest delay
-        best = max(f for f, _ in cands)
-        near = [c for f, c in cands if f >= best - ARX_FIT_TOLERANCE]
-        m = min(near, key=lambda c: (c.na + c.nb, c.nk))
-        criterion = (f"validation on the last {n_val} period(s) among AIC's and BIC's {ARX_SHORTLIST} best, "
-                     f"the simplest within {ARX_FIT_TOLERANCE:g} % of the best fit")
+        a, b = tp * record.period_samples, (record.n_periods - n_val) * record.period_samples
+        held = f"the last {n_val} period(s)"
     else:
-        start = max(int(0.1 * u.size), 1)
-        sel = arx_select(u[start:], y[start:], dt_s=dt, criterion="aic", progress=progress, **ARX_GRID)
-        s, criterion = None, "AIC"
-        m = sel.best
-    u_chk, y_chk = (s.u_val, s.y_val) if s is not None else (u[start:], y[start:])
+        a = max(int(0.1 * n), 1)
+        b = a + int(0.75 * (n - a))
+        held = "the last quarter of the record"
+    if n - b < 4 * _max_grid_lag() or b - a < 4 * _max_grid_lag():
+        raise FitError(f"{n} samples are too few for an ARX fit with a held-out part (grid lags up to "
+                       f"{_max_grid_lag()})", path=record.source)
+    u_off, y_off = float(u[a:b].mean()), float(y[a:b].mean())
+    ud, yd = u[a:] - u_off, y[a:] - y_off
+    band = excited_band(u[a:b], fs_hz=record.fs_hz, band_hz=record.band_hz) if prefilter else None
+    used_band = None
+    if band is not None:
+        try:
+            sos, used_band = prefilter_sos(band, fs_hz=record.fs_hz)
+        except ValueError:  # the band is the whole band: nothing to remove
+            band = None
+    if used_band is not None:
+        uf, yf = scipy.signal.sosfiltfilt(sos, ud), scipy.signal.sosfiltfilt(sos, yd)
+    else:
+        uf, yf = ud, yd
+    k = b - a
+    ue, ye, uv, yv = uf[:k], yf[:k], uf[k:], yf[k:]
+
+    # AIC ranks the whole grid cheaply (one factorisation); only its best few are
+    # simulated on the held-out part, which is what costs time
+    sel, grid = _select(ue, ye, dt_s=dt, criterion="aic", u_val=None, y_val=None, progress=progress, **ARX_GRID)
+    ranked = sel.table.dropna(subset=["aic"])
+    short = pd.concat([ranked.nsmallest(ARX_SHORTLIST, "aic"), ranked.nsmallest(ARX_SHORTLIST, "bic")])
+    short = short.drop_duplicates(subset=["na", "nb", "nk"])
+
+    def fit_structure(structure):
+        if estimator == "iv":
+            return arx_iv(ue, ye, dt_s=dt, **structure)
+        # a long record's grid factor gives each candidate's own fit without another pass over the data
+        return (arx(ue, ye, dt_s=dt, **structure) if grid is None
+                else _fit_from_grid(grid, ue, ye, dt=dt, **structure))
+
+    cands = []
+    for na, nb, nk in tqdm(list(short[["na", "nb", "nk"]].itertuples(index=False)), desc="ARX validation",
+                           unit="model", leave=False, disable=not progress):
+        cand = fit_structure(dict(na=int(na), nb=int(nb), nk=int(nk)))
+        with np.errstate(all="ignore"):
+            y_c = cand.simulate(uv, fit_initial_to=yv)
+        cands.append((fit_percent(yv, y_c) if np.all(np.isfinite(y_c)) else float("-inf"), cand))
+    # parsimony: band-limited data let many orders fit equally well; among those within
+    # ARX_FIT_TOLERANCE points of the best, take the fewest parameters, then the smallest delay
+    best = max(f for f, _ in cands)
+    near = [c for f, c in cands if f >= best - ARX_FIT_TOLERANCE]
+    m = min(near, key=lambda c: (c.na + c.nb, c.nk))
+    criterion = (f"validation on {held} among AIC's and BIC's {ARX_SHORTLIST} best, "
+                 f"the simplest within {ARX_FIT_TOLERANCE:g} % of the best fit")
+    u_chk, y_chk = ud[k:], yd[k:]
     with np.errstate(all="ignore"):  # an unstable model overflows: the gate says so
         y_sim = m.simulate(u_chk, fit_initial_to=y_chk)
     fit = fit_percent(y_chk, y_sim) if np.all(np.isfinite(y_sim)) else float("-inf")
@@ -149,10 +198,15 @@ def identify_arx(record: Record, *, progress: bool = False) -> Identification:
     except FitError:  # too few residuals for the correlations
         white_p = indep_p = float("nan")
     values = dict(na=m.na, nb=m.nb, nk=m.nk, a=np.asarray(m.a).tolist(), b=np.asarray(m.b).tolist(),
-                  fit_percent=fit, fit_on="held-out periods" if s is not None else "the estimation data",
+                  u_offset=u_off, y_offset=y_off, prefilter_hz=None if used_band is None else list(used_band),
+                  estimator=estimator, fit_percent=fit, fit_on=f"held-out data ({held})",
                   criterion=criterion, dt_s=dt, whiteness_p=white_p, independence_p=indep_p,
                   intervals_trusted=bool(not warns and white_p >= WHITENESS_ALPHA and indep_p >= WHITENESS_ALPHA))
     return Identification(kind="arx", fitted=m, values=values, warnings=warns)
+
+
+def _max_grid_lag() -> int:
+    return max(max(ARX_GRID["na"]), max(ARX_GRID["nk"]) + max(ARX_GRID["nb"]) - 1)
 
 
 def identify_physical(record: Record, *, stiffness: bool = True, input_gain_nm_per_a: float | None = None,
@@ -189,7 +243,8 @@ def identify_physical(record: Record, *, stiffness: bool = True, input_gain_nm_p
                      "no interior optimum")
     values = dict(mass=res.mass, damping=res.damping, coulomb=res.coulomb, offset=res.offset,
                   fit_percent=res.fit_percent, delay_s=best / fs, cutoff_hz=cut, decimate=dec,
-                  active_constraints=list(res.active_constraints), intervals_trusted=not warns)
+                  active_constraints=list(res.active_constraints), intervals_trusted=not warns,
+                  input_gain=1.0 if input_gain_nm_per_a is None else float(input_gain_nm_per_a))
     if stiffness:
         values["stiffness"] = res.stiffness
     return Identification(kind="physical", fitted=res, values=values, warnings=tuple(warns))
@@ -197,12 +252,33 @@ def identify_physical(record: Record, *, stiffness: bool = True, input_gain_nm_p
 
 def identify_record(record: Record, *, model: str = "sopdt", band_hz=None, stiffness_nm_per_rad=None,
                     spring_n_per_m=None, input_gain_nm_per_a=None, no_stiffness: bool = False,
-                    params: KneeParams | None = None, progress: bool = False) -> Identification:
-    """Dispatch on ``model`` (``sopdt``, ``arx`` or ``physical``); ``progress``: a progress bar on stderr."""
+                    params: KneeParams | None = None, progress: bool = False, prefilter: bool = True,
+                    estimator: str = "ls") -> Identification:
+    """Dispatch on ``model`` (``sopdt``, ``arx`` or ``physical``); ``progress``: a progress bar on stderr;
+    ``prefilter`` and ``estimator`` are the ARX model's (:func:`identify_arx`)."""
     if model not in MODELS:
         raise ValueError(f"model must be one of {', '.join(MODELS)}, got {model!r}")
     if no_stiffness and model != "physical":
         raise FitError("--no-stiffness applies to the physical model only")
+    return _with_context(_identify(record, model=model, band_hz=band_hz, stiffness_nm_per_rad=stiffness_nm_per_rad,
+                                   spring_n_per_m=spring_n_per_m, input_gain_nm_per_a=input_gain_nm_per_a,
+                                   no_stiffness=no_stiffness, params=params, progress=progress,
+                                   prefilter=prefilter, estimator=estimator), record)
+
+
+def record_context(record: Record) -> dict:
+    """What a saved model needs of its training record to be re-simulated on another one
+    (:mod:`.validate`): the columns and their units, the sampling interval, the intersample."""
+    return dict(input=record.input, output=record.output, input_unit=record.units.get(record.input),
+                output_unit=record.units.get(record.output), dt_s=record.dt_s, intersample=record.intersample)
+
+
+def _with_context(ident: Identification, record: Record) -> Identification:
+    return replace(ident, values={**ident.values, **record_context(record)})
+
+
+def _identify(record, *, model, band_hz, stiffness_nm_per_rad, spring_n_per_m, input_gain_nm_per_a, no_stiffness,
+              params, progress, prefilter, estimator) -> Identification:
     if model == "sopdt":
         with _stage("SOPDT fit", progress):
             return identify_sopdt(record, band_hz=band_hz, stiffness_nm_per_rad=stiffness_nm_per_rad,
@@ -213,7 +289,7 @@ def identify_record(record: Record, *, model: str = "sopdt", band_hz=None, stiff
             raise FitError("--band applies to the sopdt model; ARX is fitted on the whole band of the record")
         if _knowns(stiffness_nm_per_rad, spring_n_per_m, input_gain_nm_per_a):
             raise FitError("--stiffness/--spring/--input-gain map a sopdt or physical model; ARX has no physical mapping")
-        return identify_arx(record, progress=progress)
+        return identify_arx(record, prefilter=prefilter, estimator=estimator, progress=progress)
     if band_hz is not None:
         raise FitError("--band applies to the sopdt model; the physical model uses a low-pass filter instead")
     if stiffness_nm_per_rad is not None or spring_n_per_m is not None:

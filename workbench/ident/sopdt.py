@@ -64,6 +64,7 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 
 import numpy as np
+import scipy.fft
 import scipy.optimize
 import scipy.signal
 import scipy.stats
@@ -75,7 +76,7 @@ from ..sim import zoh_delay
 from .arx import ArxModel, fit_percent, residual_tests
 from .frf import Frf, frf_from_record, record_transient_periods
 
-__all__ = ["SopdtFit", "sopdt_discrete", "sopdt_frequency_response", "simulate_sopdt", "fit_sopdt", "fit_sopdt_frf"]
+__all__ = ["SopdtFit", "sopdt_discrete", "sopdt_frequency_response", "simulate_sopdt", "simulate_continuous", "fit_sopdt", "fit_sopdt_frf"]
 
 NAMES = ("b0", "a1", "a0", "delay_s")
 Z95 = 1.959963984540054  # two-sided 95 % normal quantile
@@ -131,10 +132,64 @@ def sopdt_frequency_response(model: Sopdt, f_hz, *, intersample: str = "zoh", dt
     return np.polyval(num[::-1], zi) / np.polyval(den[::-1], zi)
 
 
-def simulate_sopdt(model: Sopdt, u, *, dt_s: float) -> np.ndarray:
-    """Output of the exact ZOH model for a piecewise-constant input ``u`` from rest."""
-    num, den = sopdt_discrete(model, dt_s=dt_s)
-    return scipy.signal.lfilter(num, den, np.asarray(u, dtype=float))
+def simulate_sopdt(model: Sopdt, u, *, dt_s: float, intersample: str = "zoh") -> np.ndarray:
+    """Sampled output of the model from rest for the input ``u`` with its intersample behaviour.
+
+    ``zoh``: the exact ZOH discretisation (:func:`sopdt_discrete`), ``lfilter``. ``foh``
+    (piecewise-linear input) and ``bl`` (band-limited input): :func:`simulate_continuous`.
+    """
+    u = np.asarray(u, dtype=float)
+    if intersample == "zoh":
+        num, den = sopdt_discrete(model, dt_s=dt_s)
+        return scipy.signal.lfilter(num, den, u)
+    if intersample not in ("foh", "bl"):
+        raise ValueError(f"intersample must be zoh, foh or bl, got {intersample!r}")
+    s_poles = np.roots([1.0, model.a1, model.a0])
+    return simulate_continuous(lambda s: model.b0 / (s**2 + model.a1 * s + model.a0) * np.exp(-s * model.delay_s),
+                               u, dt_s=dt_s, intersample=intersample, poles=s_poles, delay_s=model.delay_s)
+
+
+#: Aliases summed on each side in :func:`simulate_continuous` (zoh, foh): the terms fall
+#: as |l|^-3 (zoh) or |l|^-4 (foh) for a strictly proper H; 64 leave < 1e-6 of the response.
+_ALIASES = 64
+#: The impulse response is taken as finished where its slowest mode has fallen by e^-20 (2e-9).
+_DECAY_NEPERS = 20.0
+
+
+def simulate_continuous(h_of_s, u, *, dt_s: float, intersample: str, poles=(), delay_s: float = 0.0) -> np.ndarray:
+    """Samples of the output of a continuous system ``H(s)`` from rest, for an input with an intersample behaviour.
+
+    The input between samples is reconstructed by its hold ``p(t)`` (``zoh``: a one-sample
+    box; ``foh``: the linear interpolation, a two-sample triangle centred on each sample;
+    ``bl``: the band-limited interpolation, a sinc), so the output samples are the
+    discrete convolution ``y[n] = sum u[k] g[n-k]`` with ``g[m] = (h * p)(m dt)``, whose
+    DTFT is ``(1/dt) sum_l H(j w_l) P(j w_l)``, ``w_l = w + 2 pi l / dt`` (the sampling
+    of a continuous signal). Evaluated on an FFT grid padded past the response's decay
+    (from ``poles``, rad/s, and ``delay_s``), so the circular convolution is the linear
+    one (the non-causal tail of ``bl``'s sinc included).
+    """
+    u = np.asarray(u, dtype=float)
+    n = u.size
+    slow = min((-float(np.real(p)) for p in np.atleast_1d(poles)), default=np.inf)
+    if not slow > 0:
+        raise FitError("the continuous model is not stable: a free-run simulation diverges")
+    tail = int(np.ceil((_DECAY_NEPERS / slow + delay_s) / dt_s)) if np.isfinite(slow) else 0
+    length = scipy.fft.next_fast_len(n + min(tail, 8 * n) + 64, real=True)
+    f = np.fft.rfftfreq(length, dt_s)
+    fs = 1.0 / dt_s
+    if intersample == "bl":
+        g = h_of_s(2j * np.pi * f)
+    else:
+        g = np.zeros(f.size, dtype=complex)
+        for l in range(-_ALIASES, _ALIASES + 1):
+            fl = f + l * fs
+            with np.errstate(divide="ignore", invalid="ignore"):
+                hl = h_of_s(2j * np.pi * fl)
+            x = fl * dt_s
+            # P(jw)/dt: zoh box [0, dt] -> sinc(f dt) e^{-j pi f dt}; foh triangle -> sinc^2(f dt)
+            pl = np.sinc(x) * np.exp(-1j * np.pi * x) if intersample == "zoh" else np.sinc(x) ** 2
+            g += np.where(pl == 0, 0.0, hl * pl)
+    return np.fft.irfft(np.fft.rfft(u, length) * g, length)[:n]
 
 
 @dataclass(frozen=True)
@@ -149,7 +204,8 @@ class SopdtFit:
     ``warnings``, ``intervals_trusted``, ``robust_ci95`` (empty unless the intervals were
     widened), ``whiteness_p`` (Ljung-Box p of the time-domain noise, NaN without the
     refinement) and ``frf_whiteness_p`` (of the weighted FRF residuals across the lines)
-    are the quality gate's (module docstring).
+    are the quality gate's (module docstring). ``y_offset`` is the output offset of the model
+    ``y = G u + y_offset`` simulated from rest (the mean residual after the transient).
     """
 
     model: Sopdt
@@ -169,6 +225,7 @@ class SopdtFit:
     frf_whiteness_p: float = float("nan")
     warnings: tuple[str, ...] = ()
     intervals_trusted: bool = True
+    y_offset: float = 0.0
 
     @property
     def natural_frequency_hz(self) -> float:
@@ -187,7 +244,7 @@ class SopdtFit:
                    model_error_ratio=self.model_error_ratio,
                    damping_ratio=self.damping_ratio, n_lines=self.n_lines, intersample=self.intersample,
                    whiteness_p=self.whiteness_p, frf_whiteness_p=self.frf_whiteness_p,
-                   intervals_trusted=self.intervals_trusted)
+                   intervals_trusted=self.intervals_trusted, y_offset=self.y_offset)
         out.update({f"{k}_robust_ci95": float(self.robust_ci95[k]) for k in NAMES if k in self.robust_ci95})
         return out
 
@@ -363,6 +420,7 @@ def fit_sopdt(record: Record, *, band_hz=None, transient_periods: int | None = N
     transient_periods : periods dropped as transient (default from the record's meta, else 1).
     refine : run the time-domain output-error refinement (ZOH records only; a ``bl``
         record keeps the frequency-domain estimate, and ``refined`` says which ran).
+        ``fit_percent`` is always computed with the record's intersample (:func:`simulate_sopdt`).
     max_delay_s : upper bound of the delay search.
     frf : a precomputed FRF of this record (saves recomputing it).
     """
@@ -405,8 +463,9 @@ def fit_sopdt(record: Record, *, band_hz=None, transient_periods: int | None = N
     y_mean = y[start:].mean()
 
     def predict(m: Sopdt):
-        # the record starts from an operating point: fit the output's offset as the mean residual
-        y_hat = simulate_sopdt(m, u, dt_s=dt)
+        # the record starts from an operating point: fit the output's offset as the mean residual;
+        # simulated with the record's own intersample, so a bl record is not judged on a hold it does not have
+        y_hat = simulate_sopdt(m, u, dt_s=dt, intersample=record.intersample)
         return y_hat[start:] - y_hat[start:].mean() + y_mean
 
     model, refined, shift = model_f, False, {}
@@ -427,6 +486,8 @@ def fit_sopdt(record: Record, *, band_hz=None, transient_periods: int | None = N
         model, refined = cand, True
         shift = {k: float((getattr(cand, k) - getattr(model_f, k)) / s) for k, s in zip(NAMES, std)}
     fit = fit_percent(y[start:], predict(model))
+    # the model's output offset: y = G u + y_offset, from rest (what validation re-applies)
+    y_offset = float(y_mean - simulate_sopdt(model, u, dt_s=dt, intersample=record.intersample)[start:].mean())
 
     # quality gate (module docstring)
     f_lines = np.asarray(frf.f_hz, dtype=float)
@@ -475,4 +536,4 @@ def fit_sopdt(record: Record, *, band_hz=None, transient_periods: int | None = N
                     n_lines=int(f_lines.size), intersample=record.intersample, refined=refined,
                     noise_ci95=noise_ci95, model_error_ratio=ratio, shift_sigma=shift, robust_ci95=robust,
                     whiteness_p=white_p, frf_whiteness_p=frf_white_p, warnings=tuple(warns),
-                    intervals_trusted=trusted)
+                    intervals_trusted=trusted, y_offset=y_offset)
