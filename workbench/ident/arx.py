@@ -340,15 +340,16 @@ def arx_iv(u, y, *, na: int, nb: int, nk: int, dt_s: float, iterations: int = 2)
     a coloured disturbance); instruments correlated with the input but not with the noise
     remove the bias:
 
-    1. instruments ``z = [-x[k-1..k-na], u[k-nk..]]`` with ``x`` the noise-free simulated
-       output of a long FIR model (:data:`_IV_FIR_TAPS` taps from ``nk``, unbiased by any
-       noise); ``theta = (Z'Phi)^-1 Z'y``;
-    2. the same with ``x = q^-nk B/A u`` from the current estimate;
+    1. basic IV: instruments the delayed inputs ``u[k-nk .. k-nk-nb-na+1]`` (uncorrelated with
+       any noise, no model needed; an equation-error LS start can be so biased by output
+       noise that its simulated output is a poor instrument); ``theta = (Z'Phi)^-1 Z'y``;
+    2. instruments ``z = [-x[k-1..k-na], u[k-nk..]]`` with ``x = q^-nk B/A u`` the noise-free
+       simulated output of the current estimate;
     3. an AR model ``L`` of order ``na + nb`` of the equation error ``A y - B u`` is fitted
        and ``u``, ``y`` and ``x`` are filtered by ``L`` (it whitens the error, the optimal
        prefilter of the IV estimate), and step 2 is repeated;
 
-    steps 2-3 ``iterations`` times. A step whose A(q) is unstable is not taken (the
+    steps 2-3 ``iterations`` times after step 1. A step whose A(q) is unstable is not taken (the
     instruments would diverge). ``noise_var`` is the equation error's variance and ``cov``
     the IV covariance ``s^2 (Z'Phi)^-1 Z'Z (Phi'Z)^-1`` of the last step.
     """
@@ -362,20 +363,16 @@ def arx_iv(u, y, *, na: int, nb: int, nk: int, dt_s: float, iterations: int = 2)
     d = na + nb
     ylags, ulags = range(1, na + 1), range(nk, nk + nb)
     filt = np.ones(1)
-    # the first instruments come from a long FIR model (no output regressors, so unbiased
-    # whatever the noise): an equation-error LS start can be so biased by output noise that
-    # its simulated output is a poor instrument and the IV step goes unstable
-    # (minimum-norm: a band-limited input leaves a long FIR rank-deficient, yet its fitted
-    # output, all the instruments need, is well defined)
-    n_fir = int(min(_IV_FIR_TAPS, max(nb, (u.size - nk) // 20)))
-    s_fir = nk + n_fir - 1
-    g = np.linalg.lstsq(_lagged(u, range(nk, nk + n_fir), s_fir), y[s_fir:], rcond=1e-6)[0]
-    x = scipy.signal.lfilter(np.concatenate([np.zeros(nk), g]), [1.0], u)
-    for _ in range(it):
-        uf, yf, xf = (scipy.signal.lfilter(filt, [1.0], v) for v in (u, y, x))
-        s0 = start + filt.size - 1  # rows where the filtered lags are defined
+    x = None  # the first instruments: delayed inputs (basic IV), no model needed
+    for _ in range(it + 1):
+        uf, yf = (scipy.signal.lfilter(filt, [1.0], v) for v in (u, y))
+        s0 = start + na + filt.size - 1  # rows where the filtered (and extra-delayed) lags are defined
         phi = np.hstack([-_lagged(yf, ylags, s0), _lagged(uf, ulags, s0)])
-        z = np.hstack([-_lagged(xf, ylags, s0), _lagged(uf, ulags, s0)])
+        if x is None:
+            z = _lagged(uf, range(nk, nk + nb + na), s0)
+        else:
+            xf = scipy.signal.lfilter(filt, [1.0], x)
+            z = np.hstack([-_lagged(xf, ylags, s0), _lagged(uf, ulags, s0)])
         zphi = z.T @ phi
         try:
             theta = np.linalg.solve(zphi, z.T @ yf[s0:])
@@ -423,8 +420,6 @@ def excited_band(u, *, fs_hz: float, band_hz=None) -> tuple[float, float] | None
     return (lo, hi)
 
 
-#: Taps of the FIR model whose simulated output gives :func:`arx_iv` its first instruments.
-_IV_FIR_TAPS = 64
 #: Spectrum level (dB below the peak) that still counts as excited (:func:`excited_band`).
 EXCITED_DB = 20.0
 #: The prefilter passes the excited band widened by this factor at each end (its edges
@@ -437,7 +432,7 @@ def prefilter_sos(band_hz, *, fs_hz: float, order: int = 4) -> tuple[np.ndarray,
     :data:`PREFILTER_MARGIN`, a low-pass if it reaches 0, a high-pass if it reaches 0.45 fs;
     returns ``(sos, (lo, hi))`` with the band edges used (0 or Nyquist where open).
 
-    Applied zero-phase (``sosfiltfilt``) to input and output alike, it leaves ``y = G u``
+    Applied (causally, from the same state) to input and output alike, it leaves ``y = G u``
     unchanged and removes the unexcited band, where equation-error LS would otherwise fit
     the noise (Ljung 1999, sec. 14.4).
     """

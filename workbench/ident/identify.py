@@ -153,7 +153,13 @@ def identify_arx(record: Record, *, prefilter: bool = True, estimator: str = "ls
         except ValueError:  # the band is the whole band: nothing to remove
             band = None
     if used_band is not None:
-        uf, yf = scipy.signal.sosfiltfilt(sos, ud), scipy.signal.sosfiltfilt(sos, yd)
+        # causal, over the whole record from its first sample (as if it had held that value
+        # before): the same LTI filter on u and y from the same state keeps y = G u exactly; a
+        # zero-phase filtfilt would not (its padded ends are not the plant's response)
+        def filt(x):
+            return scipy.signal.sosfilt(sos, x, zi=scipy.signal.sosfilt_zi(sos) * x[0])[0]
+
+        uf, yf = filt(u - u_off)[a:], filt(y - y_off)[a:]
     else:
         uf, yf = ud, yd
     k = b - a
