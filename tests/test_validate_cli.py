@@ -79,3 +79,19 @@ def test_outputs_are_not_overwritten_without_force(models, tmp_path, capsys):
     _refused(capsys, "validate", models["sopdt"], MULTISINE, "--json", out)
     assert out.read_text() == "mine"
     assert main(["validate", str(models["sopdt"]), str(MULTISINE), "--json", str(out), "--force"]) == 0
+
+
+def test_info_suggests_the_intersample_for_a_smooth_input(tmp_path, capsys):
+    import numpy as np
+
+    t = np.arange(4000) * 1e-3
+    u = np.sin(2 * np.pi * 3 * t) + 0.5 * np.sin(2 * np.pi * 11 * t + 1)  # smooth, band-limited
+    path = tmp_path / "smooth.csv"
+    path.write_text("time,u,y\n" + "".join(f"{float(a)!r},{float(b)!r},{0.5 * float(b)!r}\n" for a, b in zip(t, u)))
+    assert main(["info", str(path)]) == 0
+    assert '"intersample": "bl"' in capsys.readouterr().out
+    (tmp_path / "smooth.json").write_text(json.dumps({"intersample": "bl"}))
+    assert main(["info", str(path)]) == 0
+    assert "note:" not in capsys.readouterr().out
+    assert main(["info", str(PRBS)]) == 0  # a held PRBS: no note
+    assert "note:" not in capsys.readouterr().out

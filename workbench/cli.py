@@ -219,6 +219,15 @@ def _cmd_info(args) -> int:
         print(f"  excitation band: {rec.band_hz[0]:g}-{rec.band_hz[1]:g} Hz")
     if rec.description:
         print(f"  {rec.description}")
+    from .data import sidecar_path
+    from .ident.validate import intersample_hint
+
+    side = sidecar_path(args.data)
+    declared = side.is_file() and '"intersample"' in side.read_text(encoding="utf-8", errors="replace")
+    # (a .mat record has no sidecar to declare it in)
+    hint = None if declared or Path(args.data).suffix.lower() != ".csv" else intersample_hint(rec)
+    if hint is not None:
+        print(f"  note: {hint}")
     return 0
 
 

@@ -38,7 +38,8 @@ import scipy.signal
 from ..data import Record
 from ..errors import DataError, FitError
 
-__all__ = ["KINDS", "Validation", "validate", "check_model", "simulate_model", "default_init_window"]
+__all__ = ["KINDS", "Validation", "validate", "check_model", "simulate_model", "default_init_window",
+           "intersample_hint"]
 
 KINDS = ("arx", "sopdt", "physical", "narx")
 #: Keys every saved model carries (from :func:`.identify.record_context`), and each kind's own.
@@ -271,3 +272,35 @@ def validate(model, record: Record, *, init_window: int | None = None, path=None
     return Validation(kind=m["model"], rms=rms, fit_percent=fit, n_samples=int(yy.size), init_window=init_window,
                       intersample=record.intersample, t=np.asarray(record.t), y=y, y_sim=np.asarray(y_sim),
                       warnings=tuple(warns))
+
+
+#: An input whose spectrum ends below this fraction of Nyquist, with (almost) no repeated
+#: consecutive samples, looks smooth and band-limited rather than held (:func:`intersample_hint`).
+_SMOOTH_BAND_FRACTION = 0.25
+_HELD_REPEAT_FRACTION = 0.01
+
+
+def intersample_hint(record: Record) -> str | None:
+    """A one-line hint when the input does not look held (ZOH) but the record says zoh, else None.
+
+    In samples a DAC command updated at the sample clock and a smooth measured signal look
+    alike; what hints at the latter is a spectrum that ends well below Nyquist (above
+    :data:`_SMOOTH_BAND_FRACTION` of it, more than 20 dB down) with no repeated samples (a
+    command held over several samples repeats them). The fit then depends on the truth:
+    ``identify`` simulates a held input unless the sidecar says ``"intersample": "bl"``.
+    """
+    from .arx import excited_band
+
+    if record.intersample != "zoh":
+        return None
+    u = np.asarray(record.u, dtype=float)
+    if u.size < 64 or np.ptp(u) == 0:
+        return None
+    repeats = float(np.mean(np.diff(u) == 0))
+    band = excited_band(u, fs_hz=record.fs_hz)
+    nyq = record.fs_hz / 2
+    if band is None or repeats > _HELD_REPEAT_FRACTION or band[1] > _SMOOTH_BAND_FRACTION * nyq:
+        return None
+    return (f"the input '{record.input}' is smooth and band-limited (its spectrum is 20 dB down above {band[1]:.3g} Hz, "
+            f"Nyquist {nyq:g} Hz) and never holds a value: if it is not a command held by a DAC at the sample clock, "
+            "set \"intersample\": \"bl\" (or \"foh\") in the sidecar; zoh is assumed")
