@@ -262,6 +262,15 @@ def _summary_lines(ident) -> list[str]:
                 "  b = [" + ", ".join(f"{x:.6g}" for x in v["b"]) + "]",
                 f"  fit = {v['fit_percent']:.2f} % (simulation, {v['fit_on']}); residual tests on the same data: "
                 f"whiteness p = {v['whiteness_p']:.2g}, input independence p = {v['independence_p']:.2g}"]
+    if ident.kind == "narx":
+        shown = ", ".join(f"{c:+.4g}·{n}" for c, n in zip(v["coefficients"], v["term_names"]))
+        return [f"NARX  polynomial degree {v['degree']}, output lags 1..{v['ylag']}, input lags "
+                f"{v['xlag'][0]}..{v['xlag'][-1]} (delay {v['nk']} samples estimated); {v['n_terms']} of "
+                f"{v['max_terms']} FROLS-ranked terms kept by {v['criterion']}",
+                f"  (normalised: w = (y - {v['y_offset']:.6g}) / {v['y_scale']:.6g}, "
+                f"x = (u - {v['u_offset']:.6g}) / {v['u_scale']:.6g}; y/u lags name w/x)",
+                f"  w(k) = {shown}",
+                f"  fit = {v['fit_percent']:.2f} % (free-run simulation, {v['fit_on']})"]
     lines = ["inverse dynamics  force = M q'' + Fv q' + Fc sign(q')" + (" + K q" if "stiffness" in v else "")
              + " + offset",
              f"  mass     M  = {v['mass']:.6g}", f"  viscous  Fv = {v['damping']:.6g}",
@@ -325,11 +334,15 @@ def _cmd_identify(args) -> int:
     band = _band(args.band)
     if args.model != "arx" and (args.no_prefilter or args.estimator is not None):
         raise WorkbenchError("--no-prefilter and --estimator apply to the arx model")
+    narx = dict(ylag=args.ylag, xlag=args.xlag, degree=args.degree, max_terms=args.max_terms)
+    if args.model != "narx" and (any(v is not None for v in narx.values()) or args.criterion is not None):
+        raise WorkbenchError("--ylag, --xlag, --degree, --max-terms and --criterion apply to the narx model")
+    narx["criterion"] = args.criterion or "validation"
     ident = identify_record(rec, model=args.model, band_hz=band,
                             stiffness_nm_per_rad=args.stiffness, spring_n_per_m=args.spring,
                             input_gain_nm_per_a=args.input_gain, no_stiffness=args.no_stiffness,
                             progress=_show_progress(args, rec.n_samples), prefilter=not args.no_prefilter,
-                            estimator=args.estimator or "ls")
+                            estimator=args.estimator or "ls", narx=narx if args.model == "narx" else None)
     print(f"{args.data}: {rec.n_samples} samples at {rec.fs_hz:g} Hz, input '{rec.input}', output '{rec.output}'")
     print("\n".join(_summary_lines(ident)))
     for w in ident.warnings:
@@ -588,7 +601,7 @@ def build_parser() -> argparse.ArgumentParser:
 
     s = sub.add_parser("identify", help="identify a model from a record (CSV or .mat, e.g. the EMPS files)")
     s.add_argument("data", type=Path)
-    s.add_argument("--model", choices=["sopdt", "arx", "physical"], default="sopdt")
+    s.add_argument("--model", choices=["sopdt", "arx", "physical", "narx"], default="sopdt")
     s.add_argument("--band", nargs=2, type=_positive, metavar=("LO", "HI"), help="frequency band in Hz (sopdt)")
     s.add_argument("--input", default=None, help="input column (default from the sidecar, else 'u')")
     s.add_argument("--output", default=None, help="output column (default from the sidecar, else 'y')")
@@ -604,6 +617,14 @@ def build_parser() -> argparse.ArgumentParser:
                    help="arx: no prefilter to the excited band (default: band-pass when the band is known or found)")
     s.add_argument("--estimator", choices=["ls", "iv"], default=None,
                    help="arx: least squares (default) or instrumental variables (iv4-like, for output noise)")
+    s.add_argument("--ylag", type=_count_arg, default=None, metavar="N", help="narx: output lags 1..N (default 2)")
+    s.add_argument("--xlag", type=_count_arg, default=None, metavar="N",
+                   help="narx: N input lags from the estimated delay (default 6)")
+    s.add_argument("--degree", type=_count_arg, default=None, metavar="D", help="narx: polynomial degree (default 2)")
+    s.add_argument("--max-terms", type=_count_arg, default=None, metavar="N",
+                   help="narx: terms FROLS ranks (default 20)")
+    s.add_argument("--criterion", choices=["validation", "aic", "bic"], default=None,
+                   help="narx: how many ranked terms to keep: free-run fit on the held-out part (default), AIC or BIC")
     s.add_argument("--json", type=Path, default=None, metavar="PATH",
                    help="write the estimates as a flat JSON object (what 'workbench validate' reads)")
     s.add_argument("--force", action="store_true", help="overwrite an existing --json file")

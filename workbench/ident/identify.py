@@ -20,10 +20,10 @@ from .arx import ArxModel, _fit_from_grid, _select, arx, fit_percent, residual_t
 from .frf import record_transient_periods
 from .sopdt import MIN_FIT_PERCENT, WHITENESS_ALPHA, SopdtFit, fit_sopdt
 
-__all__ = ["Identification", "identify_arx", "identify_sopdt", "identify_physical", "identify_record", "arx_warnings",
+__all__ = ["Identification", "identify_arx", "identify_narx", "held_out_split", "identify_sopdt", "identify_physical", "identify_record", "arx_warnings",
            "record_context", "MODELS"]
 
-MODELS = ("sopdt", "arx", "physical")
+MODELS = ("sopdt", "arx", "physical", "narx")
 
 #: ARX search grid: the knee's 4th-order plant with its cable mode needs up to 6 poles
 #: for a good simulation fit (the 2nd-order part alone would need 2); delays to 20 ms.
@@ -113,33 +113,24 @@ def identify_arx(record: Record, *, prefilter: bool = True, estimator: str = "ls
     * Prefilter (``prefilter``): the same zero-phase Butterworth on input and output over the
       excited band (:func:`.arx.excited_band`: the sidecar's ``band_hz``, else from the
       input's spectrum; none for a broadband input such as a PRBS); ``prefilter_hz`` records it.
-    * Held-out data: a periodic record's last periods (a quarter of those after the
-      transient), else the last quarter after the first 10 %. AIC's and BIC's best
-      :data:`ARX_SHORTLIST` on the estimation part are simulated on the held-out part
-      (prefiltered alike) and the simplest within :data:`ARX_FIT_TOLERANCE` points of the
-      best fit is taken. The reported ``fit_percent`` is on the held-out part, unfiltered.
+    * Held-out data (:func:`held_out_split`): AIC's and BIC's best :data:`ARX_SHORTLIST` on
+      the estimation part are simulated on the held-out part (prefiltered alike) and the
+      simplest stable one within :data:`ARX_FIT_TOLERANCE` points of the best fit is taken.
+      The prefiltered and the unfiltered branch's models are then both simulated on the raw
+      held-out data and the prefiltered one is kept unless the other does better (the
+      criterion text says so). The reported ``fit_percent`` is on the held-out part, unfiltered.
     * ``estimator``: ``ls`` (least squares) or ``iv`` (:func:`.arx.arx_iv`, for noise that is
       not ``e/A``, e.g. output noise), used for the shortlisted candidates and the model.
 
     ``progress`` shows a progress bar on stderr over the factorisation and the validation runs.
     """
-    from tqdm import tqdm
-
-    from .arx import arx_iv, excited_band, prefilter_sos
+    from .arx import excited_band, prefilter_sos
 
     if estimator not in ESTIMATORS:
         raise FitError(f"unknown ARX estimator {estimator!r} (expected one of {', '.join(ESTIMATORS)})")
     u, y, dt = np.asarray(record.u, dtype=float), np.asarray(record.y, dtype=float), record.dt_s
     n = u.size
-    tp = record_transient_periods(record) if record.period_samples else 0
-    if record.period_samples and record.n_periods - tp >= 3:
-        n_val = max(1, (record.n_periods - tp) // 4)
-        a, b = tp * record.period_samples, (record.n_periods - n_val) * record.period_samples
-        held = f"the last {n_val} period(s)"
-    else:
-        a = max(int(0.1 * n), 1)
-        b = a + int(0.75 * (n - a))
-        held = "the last quarter of the record"
+    a, b, held = held_out_split(record)
     if n - b < 4 * _max_grid_lag() or b - a < 4 * _max_grid_lag():
         raise FitError(f"{n} samples are too few for an ARX fit with a held-out part (grid lags up to "
                        f"{_max_grid_lag()})", path=record.source)
@@ -152,6 +143,8 @@ def identify_arx(record: Record, *, prefilter: bool = True, estimator: str = "ls
             sos, used_band = prefilter_sos(band, fs_hz=record.fs_hz)
         except ValueError:  # the band is the whole band: nothing to remove
             band = None
+    k = b - a
+    branches = [(None, ud, yd)]
     if used_band is not None:
         # causal, over the whole record from its first sample (as if it had held that value
         # before): the same LTI filter on u and y from the same state keeps y = G u exactly; a
@@ -159,11 +152,45 @@ def identify_arx(record: Record, *, prefilter: bool = True, estimator: str = "ls
         def filt(x):
             return scipy.signal.sosfilt(sos, x, zi=scipy.signal.sosfilt_zi(sos) * x[0])[0]
 
-        uf, yf = filt(u - u_off)[a:], filt(y - y_off)[a:]
-    else:
-        uf, yf = ud, yd
-    k = b - a
-    ue, ye, uv, yv = uf[:k], yf[:k], uf[k:], yf[k:]
+        branches.insert(0, (used_band, filt(u - u_off)[a:], filt(y - y_off)[a:]))
+    u_chk, y_chk = ud[k:], yd[k:]
+    results = []
+    for band_used, uf, yf in branches:
+        m = _arx_branch(uf[:k], yf[:k], uf[k:], yf[k:], dt=dt, estimator=estimator, progress=progress)
+        with np.errstate(all="ignore"):  # an unstable model overflows: the gate says so
+            y_sim = m.simulate(u_chk, fit_initial_to=y_chk)
+        results.append((fit_percent(y_chk, y_sim) if np.all(np.isfinite(y_sim)) else float("-inf"), band_used, m))
+    # the prefiltered model stands unless the unfiltered one simulates the raw held-out data
+    # better (a band so narrow at this rate, e.g. EMPS's sub-hertz reference at 1 kHz, that the
+    # prefiltered regression is ill-conditioned): both judged on the same raw held-out samples
+    fit, used_band, m = results[0] if results[0][0] >= results[-1][0] else results[-1]
+    prefilter_note = ""
+    if band is not None and used_band is None:
+        prefilter_note = (f"; the prefilter to {results[0][1][0]:.3g}-{results[0][1][1]:.3g} Hz was tried and "
+                          f"simulated the held-out data worse ({results[0][0]:.2f} % against {fit:.2f} %)")
+    criterion = (f"validation on {held} among AIC's and BIC's {ARX_SHORTLIST} best, "
+                 f"the simplest within {ARX_FIT_TOLERANCE:g} % of the best fit" + prefilter_note)
+    u_chk, y_chk = ud[k:], yd[k:]
+    warns = arx_warnings(m, fit=fit)
+    try:
+        rt = residual_tests(m, u_chk, y_chk)
+        white_p, indep_p = rt.whiteness_p, rt.independence_p
+    except FitError:  # too few residuals for the correlations
+        white_p = indep_p = float("nan")
+    values = dict(na=m.na, nb=m.nb, nk=m.nk, a=np.asarray(m.a).tolist(), b=np.asarray(m.b).tolist(),
+                  u_offset=u_off, y_offset=y_off, prefilter_hz=None if used_band is None else list(used_band),
+                  estimator=estimator, fit_percent=fit, fit_on=f"held-out data ({held})",
+                  criterion=criterion, dt_s=dt, whiteness_p=white_p, independence_p=indep_p,
+                  intervals_trusted=bool(not warns and white_p >= WHITENESS_ALPHA and indep_p >= WHITENESS_ALPHA))
+    return Identification(kind="arx", fitted=m, values=values, warnings=warns)
+
+
+def _arx_branch(ue, ye, uv, yv, *, dt, estimator, progress) -> ArxModel:
+    """AIC's and BIC's shortlist on the estimation data, the simplest stable one within
+    :data:`ARX_FIT_TOLERANCE` of the best simulation fit on the held-out data."""
+    from tqdm import tqdm
+
+    from .arx import arx_iv
 
     # AIC ranks the whole grid cheaply (one factorisation); only its best few are
     # simulated on the held-out part, which is what costs time
@@ -185,30 +212,58 @@ def identify_arx(record: Record, *, prefilter: bool = True, estimator: str = "ls
         cand = fit_structure(dict(na=int(na), nb=int(nb), nk=int(nk)))
         with np.errstate(all="ignore"):
             y_c = cand.simulate(uv, fit_initial_to=yv)
-        cands.append((fit_percent(yv, y_c) if np.all(np.isfinite(y_c)) else float("-inf"), cand))
+        score = fit_percent(yv, y_c) if np.all(np.isfinite(y_c)) else float("-inf")
+        # an unstable candidate is ranked below every stable one (its fitted initial state can
+        # hide the growing mode over a short held-out part, not on a new record)
+        stable = cand.na == 0 or float(np.max(np.abs(np.roots(cand.a)))) < 1.0
+        cands.append((stable, score, cand))
+    pool = [c for c in cands if c[0]] or cands
     # parsimony: band-limited data let many orders fit equally well; among those within
     # ARX_FIT_TOLERANCE points of the best, take the fewest parameters, then the smallest delay
-    best = max(f for f, _ in cands)
-    near = [c for f, c in cands if f >= best - ARX_FIT_TOLERANCE]
-    m = min(near, key=lambda c: (c.na + c.nb, c.nk))
-    criterion = (f"validation on {held} among AIC's and BIC's {ARX_SHORTLIST} best, "
-                 f"the simplest within {ARX_FIT_TOLERANCE:g} % of the best fit")
-    u_chk, y_chk = ud[k:], yd[k:]
-    with np.errstate(all="ignore"):  # an unstable model overflows: the gate says so
-        y_sim = m.simulate(u_chk, fit_initial_to=y_chk)
-    fit = fit_percent(y_chk, y_sim) if np.all(np.isfinite(y_sim)) else float("-inf")
-    warns = arx_warnings(m, fit=fit)
-    try:
-        rt = residual_tests(m, u_chk, y_chk)
-        white_p, indep_p = rt.whiteness_p, rt.independence_p
-    except FitError:  # too few residuals for the correlations
-        white_p = indep_p = float("nan")
-    values = dict(na=m.na, nb=m.nb, nk=m.nk, a=np.asarray(m.a).tolist(), b=np.asarray(m.b).tolist(),
-                  u_offset=u_off, y_offset=y_off, prefilter_hz=None if used_band is None else list(used_band),
-                  estimator=estimator, fit_percent=fit, fit_on=f"held-out data ({held})",
-                  criterion=criterion, dt_s=dt, whiteness_p=white_p, independence_p=indep_p,
-                  intervals_trusted=bool(not warns and white_p >= WHITENESS_ALPHA and indep_p >= WHITENESS_ALPHA))
-    return Identification(kind="arx", fitted=m, values=values, warnings=warns)
+    best = max(f for _, f, _ in pool)
+    near = [c for _, f, c in pool if f >= best - ARX_FIT_TOLERANCE]
+    return min(near, key=lambda c: (c.na + c.nb, c.nk))
+
+
+def held_out_split(record: Record) -> tuple[int, int, str]:
+    """``(a, b, what)``: estimate on samples ``a:b``, hold out ``b:``. A periodic record's last
+    periods (a quarter of those after the transient), else the last quarter after the first 10 %."""
+    n = record.n_samples
+    tp = record_transient_periods(record) if record.period_samples else 0
+    if record.period_samples and record.n_periods - tp >= 3:
+        n_val = max(1, (record.n_periods - tp) // 4)
+        return tp * record.period_samples, (record.n_periods - n_val) * record.period_samples, \
+            f"the last {n_val} period(s)"
+    a = max(int(0.1 * n), 1)
+    return a, a + int(0.75 * (n - a)), "the last quarter of the record"
+
+
+def identify_narx(record: Record, *, ylag: int | None = None, xlag: int | None = None, degree: int | None = None,
+                  criterion: str = "validation", max_terms: int | None = None) -> Identification:
+    """Polynomial NARX (:func:`.narx.fit_narx`, sysidentpy's FROLS) estimated and held out as :func:`identify_arx`.
+
+    ``fit_percent`` is the free-run fit on the held-out part; the gate warns below
+    :data:`.sopdt.MIN_FIT_PERCENT` and when the simulation diverges.
+    """
+    from .narx import DEFAULTS, describe_term, fit_narx
+
+    u, y = np.asarray(record.u, dtype=float), np.asarray(record.y, dtype=float)
+    a, b, held = held_out_split(record)
+    opts = {k: v for k, v in dict(ylag=ylag, xlag=xlag, degree=degree, max_terms=max_terms).items() if v is not None}
+    opts = {**{k: DEFAULTS[k] for k in DEFAULTS}, **opts}
+    model, summary = fit_narx(u[a:b], y[a:b], dt_s=record.dt_s, u_val=u[b:], y_val=y[b:], criterion=criterion,
+                              **opts)
+    fit = float(summary["fit_percent"])
+    warns = []
+    if not np.isfinite(fit):
+        warns.append("the NARX simulation diverges on the held-out data: the model is unstable in free run")
+    elif fit < MIN_FIT_PERCENT:
+        warns.append(f"poor fit: the NARX model reproduces {fit:.1f} % of the held-out data (below {MIN_FIT_PERCENT:g} %)")
+    values = dict(**model.to_dict(), nk=summary["nk"], n_terms=summary["n_terms"],
+                  term_names=[describe_term(t) for t in model.terms], fit_percent=fit,
+                  fit_on=f"held-out data ({held})", criterion=criterion, max_terms=opts["max_terms"],
+                  intervals_trusted=False)
+    return Identification(kind="narx", fitted=model, values=values, warnings=tuple(warns))
 
 
 def _max_grid_lag() -> int:
@@ -259,17 +314,18 @@ def identify_physical(record: Record, *, stiffness: bool = True, input_gain_nm_p
 def identify_record(record: Record, *, model: str = "sopdt", band_hz=None, stiffness_nm_per_rad=None,
                     spring_n_per_m=None, input_gain_nm_per_a=None, no_stiffness: bool = False,
                     params: KneeParams | None = None, progress: bool = False, prefilter: bool = True,
-                    estimator: str = "ls") -> Identification:
+                    estimator: str = "ls", narx: dict | None = None) -> Identification:
     """Dispatch on ``model`` (``sopdt``, ``arx`` or ``physical``); ``progress``: a progress bar on stderr;
-    ``prefilter`` and ``estimator`` are the ARX model's (:func:`identify_arx`)."""
+    ``prefilter`` and ``estimator`` are the ARX model's (:func:`identify_arx`), ``narx`` the options of
+    :func:`identify_narx` (ylag, xlag, degree, criterion, max_terms)."""
     if model not in MODELS:
         raise ValueError(f"model must be one of {', '.join(MODELS)}, got {model!r}")
-    if no_stiffness and model != "physical":
+    if no_stiffness and model not in ("physical", "narx"):
         raise FitError("--no-stiffness applies to the physical model only")
     return _with_context(_identify(record, model=model, band_hz=band_hz, stiffness_nm_per_rad=stiffness_nm_per_rad,
                                    spring_n_per_m=spring_n_per_m, input_gain_nm_per_a=input_gain_nm_per_a,
                                    no_stiffness=no_stiffness, params=params, progress=progress,
-                                   prefilter=prefilter, estimator=estimator), record)
+                                   prefilter=prefilter, estimator=estimator, narx=narx), record)
 
 
 def record_context(record: Record) -> dict:
@@ -284,12 +340,17 @@ def _with_context(ident: Identification, record: Record) -> Identification:
 
 
 def _identify(record, *, model, band_hz, stiffness_nm_per_rad, spring_n_per_m, input_gain_nm_per_a, no_stiffness,
-              params, progress, prefilter, estimator) -> Identification:
+              params, progress, prefilter, estimator, narx) -> Identification:
     if model == "sopdt":
         with _stage("SOPDT fit", progress):
             return identify_sopdt(record, band_hz=band_hz, stiffness_nm_per_rad=stiffness_nm_per_rad,
                                   spring_n_per_m=spring_n_per_m, input_gain_nm_per_a=input_gain_nm_per_a,
                                   params=params)
+    if model == "narx":
+        if band_hz is not None or no_stiffness or _knowns(stiffness_nm_per_rad, spring_n_per_m, input_gain_nm_per_a):
+            raise FitError("--band, --stiffness/--spring/--input-gain and --no-stiffness do not apply to the narx model")
+        with _stage("NARX structure selection (FROLS)", progress):
+            return identify_narx(record, **(narx or {}))
     if model == "arx":
         if band_hz is not None:
             raise FitError("--band applies to the sopdt model; ARX is fitted on the whole band of the record")

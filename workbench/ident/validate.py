@@ -48,7 +48,7 @@ _KEYS = {
     "arx": ("na", "nb", "nk", "a", "b", "u_offset", "y_offset"),
     "sopdt": ("b0", "a1", "a0", "delay_s", "y_offset"),
     "physical": ("mass", "damping", "coulomb", "offset", "delay_s", "input_gain"),
-    "narx": ("ylag", "xlag", "terms", "coefficients", "u_offset", "y_offset"),
+    "narx": ("ylag", "xlag", "terms", "coefficients", "u_offset", "y_offset", "u_scale", "y_scale"),
 }
 #: The default init window lasts until the slowest mode's free response has fallen to 1 %.
 _SETTLE_NEPERS = math.log(100.0)
@@ -129,7 +129,7 @@ def default_init_window(model, record: Record) -> int:
         settle = 0.0 if rho == 0 else (_SETTLE_NEPERS / -math.log(rho) if rho < 1 else math.inf)
         n = max(int(m["nk"]) + int(m["nb"]) + settle, int(m["na"]))
     elif kind == "narx":
-        n = 10 * max(int(m["ylag"]), int(m["xlag"]))
+        n = 10 * max([int(m["ylag"]), *map(int, m["xlag"])])
     else:
         if kind == "sopdt":
             den = [1.0, float(m["a1"]), float(m["a0"])]
@@ -138,7 +138,8 @@ def default_init_window(model, record: Record) -> int:
         re = -np.real(np.roots(den))
         slow = float(np.min(re)) if re.size else math.inf
         n = (float(m["delay_s"]) + _SETTLE_NEPERS / slow) / dt if slow > 0 else math.inf
-    return int(min(math.ceil(n), int(_MAX_INIT_FRACTION * record.n_samples)))
+    cap = int(_MAX_INIT_FRACTION * record.n_samples)
+    return cap if not n < cap else int(math.ceil(n))  # an unstable or undamped model: the cap
 
 
 def simulate_model(model, record: Record) -> tuple[np.ndarray, tuple[str, ...]]:
