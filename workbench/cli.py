@@ -617,12 +617,12 @@ def build_parser() -> argparse.ArgumentParser:
                    help="arx: no prefilter to the excited band (default: band-pass when the band is known or found)")
     s.add_argument("--estimator", choices=["ls", "iv"], default=None,
                    help="arx: least squares (default) or instrumental variables (iv4-like, for output noise)")
-    s.add_argument("--ylag", type=_count_arg, default=None, metavar="N", help="narx: output lags 1..N (default 2)")
+    s.add_argument("--ylag", type=_count_arg, default=None, metavar="N", help="narx: output lags 1..N (default 6)")
     s.add_argument("--xlag", type=_count_arg, default=None, metavar="N",
-                   help="narx: N input lags from the estimated delay (default 6)")
+                   help="narx: N input lags from the estimated delay (default 10)")
     s.add_argument("--degree", type=_count_arg, default=None, metavar="D", help="narx: polynomial degree (default 2)")
     s.add_argument("--max-terms", type=_count_arg, default=None, metavar="N",
-                   help="narx: terms FROLS ranks (default 20)")
+                   help="narx: terms FROLS ranks (default 30)")
     s.add_argument("--criterion", choices=["validation", "aic", "bic"], default=None,
                    help="narx: how many ranked terms to keep: free-run fit on the held-out part (default), AIC or BIC")
     s.add_argument("--json", type=Path, default=None, metavar="PATH",

@@ -30,15 +30,16 @@ from collections.abc import Mapping
 from dataclasses import dataclass
 
 import numpy as np
+import scipy.linalg
 
-from ..data import Record
 from ..errors import FitError
 
 __all__ = ["NarxModel", "fit_narx", "simulate_narx", "CRITERIA", "DEFAULTS"]
 
 CRITERIA = ("validation", "aic", "bic")
-#: ylag 2 (a second-order joint), 6 input lags from the delay, degree 2, up to 20 terms.
-DEFAULTS = dict(ylag=2, xlag=6, degree=2, max_terms=20)
+#: 6 output lags and 10 input lags from the delay (the knee at 1 kHz needs ARX's na = 6 too), degree 2,
+#: up to 30 ranked terms (on the knee and EMPS records 8-15 are kept).
+DEFAULTS = dict(ylag=6, xlag=10, degree=2, max_terms=30)
 #: Points of held-out fit within which the fewest terms are taken.
 _TOLERANCE = 0.5
 #: Taps of the FIR model whose largest coefficients locate the delay.
@@ -162,7 +163,7 @@ def fit_narx(u, y, *, dt_s: float, u_val=None, y_val=None, ylag: int = DEFAULTS[
              xlag: int = DEFAULTS["xlag"], degree: int = DEFAULTS["degree"], max_terms: int = DEFAULTS["max_terms"],
              nk: int | None = None, criterion: str = "validation") -> tuple[NarxModel, dict]:
     """FROLS polynomial NARX on ``(u, y)``; returns the model and a summary (``nk``, ``n_terms``, ``criterion``,
-    the held-out ``fit_percent`` when validation data are given).
+    the held-out free-run ``fit_percent`` after ``init_window`` samples when validation data are given).
 
     ``criterion='validation'`` needs ``u_val``, ``y_val`` (the held-out part of the training record).
     """
@@ -196,14 +197,30 @@ def fit_narx(u, y, *, dt_s: float, u_val=None, y_val=None, ylag: int = DEFAULTS[
     err = np.asarray(frols.err, dtype=float).ravel()[: len(ranked)]
     n_eq = w.size - start
 
+    # one QR of the ranked terms' regressors gives every prefix's least squares:
+    # theta_k = R[:k, :k]^-1 (Q'w)[:k] (FROLS's own orthogonalisation, redone once on all the data)
+    phi_all = _regressors(ranked, w, x, start)
+    col = np.linalg.norm(phi_all, axis=0)
+    col[col == 0] = 1.0
+    q_all, r_all = np.linalg.qr(phi_all / col)
+    qtw = q_all.T @ w[start:]
+    del q_all, phi_all
+
     def refit(k):
         terms = ranked[:k]
-        phi = _regressors(terms, w, x, start)
-        theta = np.linalg.lstsq(phi, w[start:], rcond=None)[0]
+        theta = scipy.linalg.solve_triangular(r_all[:k, :k], qtw[:k]) / col[:k]
         return NarxModel(terms=tuple(terms), coefficients=theta, ylag=int(ylag), xlag=tuple(xl), degree=int(degree),
                          u_offset=u_off, y_offset=y_off, u_scale=u_sc, y_scale=y_sc, dt_s=float(dt_s))
 
     summary = dict(nk=int(nk), criterion=criterion)
+    # held-out scores after the start-up from rest (what validate's default init window leaves out)
+    skip = 0 if u_val is None else min(10 * start, len(u_val) // 4)
+
+    def score(model):
+        with np.errstate(all="ignore"):
+            y_sim = simulate_narx(model, u_val)
+        return fit_percent(y_val[skip:], y_sim[skip:]) if np.all(np.isfinite(y_sim)) else -math.inf
+
     if criterion in ("aic", "bic"):
         v = np.maximum(1.0 - np.cumsum(err), 1e-300) * float(np.var(w[start:]))
         k_all = np.arange(1, err.size + 1)
@@ -214,17 +231,13 @@ def fit_narx(u, y, *, dt_s: float, u_val=None, y_val=None, ylag: int = DEFAULTS[
         scored = []
         for k in range(1, len(ranked) + 1):
             cand = refit(k)
-            with np.errstate(all="ignore"):
-                y_sim = simulate_narx(cand, u_val)
-            f = fit_percent(y_val, y_sim) if np.all(np.isfinite(y_sim)) else -math.inf
-            scored.append((f, k, cand))
+            scored.append((score(cand), k, cand))
         best = max(f for f, _, _ in scored)
         f, k, model = min((s for s in scored if s[0] >= best - _TOLERANCE), key=lambda s: s[1])
     summary["n_terms"] = len(model.terms)
     if u_val is not None and y_val is not None:
-        with np.errstate(all="ignore"):
-            y_sim = simulate_narx(model, u_val)
-        summary["fit_percent"] = fit_percent(y_val, y_sim) if np.all(np.isfinite(y_sim)) else -math.inf
+        summary["fit_percent"] = score(model)
+        summary["init_window"] = skip
     return model, summary
 
 
