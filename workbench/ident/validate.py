@@ -31,6 +31,7 @@ from __future__ import annotations
 import math
 from collections.abc import Mapping
 from dataclasses import dataclass
+from types import SimpleNamespace
 
 import numpy as np
 import scipy.signal
@@ -198,7 +199,7 @@ def _simulate_physical(m: Mapping, record: Record, warns: list) -> np.ndarray:
         from .emps import simulate_emps_closed_loop
 
         pulses = record.signals.get("pulses")
-        sim = simulate_emps_closed_loop(dict(mass=mass, damping=damping, coulomb=coulomb, offset=offset), record.t,
+        sim = simulate_emps_closed_loop(SimpleNamespace(mass=mass, damping=damping, coulomb=coulomb, offset=offset), record.t,
                                         record.column("qg"), kp=record.meta["kp"], kv=record.meta["kv"],
                                         gtau=record.meta["gtau"], input_disturbance_v=pulses, q0_m=0.0)
         if record.output != "qm":

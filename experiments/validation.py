@@ -1,0 +1,108 @@
+"""Validation: every model kind trained on one record and simulated free-run on another (knee and EMPS)."""
+
+import numpy as np
+
+from workbench.data import read_any
+from workbench.errors import WorkbenchError
+from workbench.experiments import main
+from workbench.ident.emps import emps_data_dir
+from workbench.ident.identify import identify_record
+from workbench.ident.validate import validate
+from workbench.report import overlay
+
+TITLE = "Validation: identified models simulated free-run on a second record (knee, EMPS)"
+
+#: (case, training record, test record, input, output, [(label, model kind, identify options)])
+KNEE_MODELS = [
+    ("ARX (LS, prefilter)", "arx", {}),
+    ("ARX (IV)", "arx", {"estimator": "iv"}),
+    ("SOPDT", "sopdt", {}),
+    ("physical (inverse dynamics)", "physical", {}),
+    ("NARX (FROLS)", "narx", {}),
+]
+EMPS_MODELS = [
+    ("ARX (LS, prefilter)", "arx", {}),
+    ("ARX (IV)", "arx", {"estimator": "iv"}),
+    ("NARX (FROLS)", "narx", {}),
+]
+#: Seconds of each test record drawn in the overlay figures (whole records are 12-25 s).
+ZOOM_S = {"knee": (4.0, 6.0), "EMPS": (12.0, 15.0)}
+
+
+def _cases():
+    emps = emps_data_dir()
+    return [
+        ("knee", "datasets/knee_prbs.csv", "datasets/knee_multisine_5_30hz.csv", None, None, KNEE_MODELS),
+        # the EMPS ran in closed loop: the linear and NARX models map the reference qg to the position qm
+        ("EMPS", emps / "DATA_EMPS.mat", emps / "DATA_EMPS_PULSES.mat", "qg", "qm", EMPS_MODELS),
+        # the rigid inverse-dynamics model is simulated in the benchmark's own loop (validate does it)
+        ("EMPS", emps / "DATA_EMPS.mat", emps / "DATA_EMPS_PULSES.mat", "force", "qm",
+         [("physical (rigid, EMPS closed loop)", "physical", {"no_stiffness": True})]),
+    ]
+
+
+def build(report, *, seed):
+    from pathlib import Path
+
+    repo = Path(__file__).resolve().parent.parent
+    rows, curves = [], {}
+    for case, train, test, inp, out, models in _cases():
+        train, test = (p if Path(p).is_absolute() else repo / p for p in (train, test))
+        tr = read_any(train, input=inp, output=out)
+        te = read_any(test, input=inp, output=out)
+        for label, kind, opts in models:
+            row = dict(case=case, model=label, train=train.name, test=test.name, columns=f"{tr.input} -> {tr.output}")
+            try:
+                ident = identify_record(tr, model=kind, **opts)
+                v = validate(ident, te)
+            except WorkbenchError as exc:  # a model kind that cannot describe this record says why
+                rows.append({**row, "held-out fit %": float("nan"), "test fit %": float("nan"),
+                             "test rms": float("nan"), "note": str(exc)})
+                continue
+            held = ident.values.get("fit_percent")
+            rows.append({**row, "held-out fit %": float(held) if held is not None else float("nan"),
+                         "test fit %": v.fit_percent, "test rms": v.rms, "init window": v.init_window,
+                         "note": "; ".join((*ident.warnings, *v.warnings))})
+            curves.setdefault((case, test.name, te.output, te.units.get(te.output, "")), []).append(
+                (label, v))
+
+    report.text("""
+Each model is identified (`workbench identify`, default options unless listed) on the
+training record and simulated free-run from rest on the test record's input, with its own
+offset (`workbench validate`): the test fit is 100(1 − ‖y − ŷ‖/‖y − ȳ‖) and the RMS error
+over the samples after the init window (until the model's slowest mode has decayed to 1 %).
+The held-out fit is the identification's own, on a held-out part of the training record
+(the model's structure was chosen there, never on the test record); for the physical model
+it is the inverse-dynamics fit of the force, not a simulation.
+
+* **knee**: the simulated knee (4th order with the cable mode, Coulomb friction and
+  stiction, 7 ms delay, LVDT noise), trained on the PRBS record, tested on the 5-30 Hz
+  multisine record (another excitation, the same joint).
+* **EMPS**: the real drive, measured in closed loop. The linear and NARX models map the
+  reference `qg` to the position `qm`; trained on `DATA_EMPS.mat`, tested on
+  `DATA_EMPS_PULSES.mat`, whose force pulses are a disturbance no model sees. The rigid
+  inverse-dynamics model (mass, viscous and Coulomb friction, offset) cannot run open loop
+  (it integrates); it is simulated in the benchmark's loop driven by `qg` and the pulses.
+""")
+    report.section("Test scores")
+    report.table(rows, columns=["case", "model", "columns", "held-out fit %", "test fit %", "test rms", "init window",
+                                "note"], digits=5)
+    for (case, test_name, y_name, unit), items in curves.items():
+        v0 = items[0][1]
+        lo, hi = ZOOM_S.get(case, (v0.t[0], v0.t[-1]))
+        keep = (v0.t >= lo) & (v0.t <= hi)
+        fig, _ = overlay(v0.t[keep], v0.y[keep],
+                         [{"y": v.y_sim[keep], "label": f"{label} ({v.fit_percent:.1f} %)"} for label, v in items],
+                         title=f"{case}: {test_name}, measured and simulated ({lo:g}-{hi:g} s)",
+                         y_label=f"{y_name} ({unit})" if unit else y_name)
+        name = f"overlay_{case.lower()}_{y_name}_{len(items)}"
+        report.figure(fig, name, f"{case} test record {test_name}: measured output and each model's free-run "
+                      f"simulation ({lo:g}-{hi:g} s shown), with the errors below; test fit in the legend.")
+    report.results.update({
+        "rows": [{k: (None if isinstance(v, float) and not np.isfinite(v) else v) for k, v in r.items()}
+                 for r in rows],
+    })
+
+
+if __name__ == "__main__":
+    main(__file__)
