@@ -200,3 +200,20 @@ def test_sopdt_fit_on_a_bl_record_is_computed_with_a_bl_simulation():
     te, floor_te = _record(10, noise=0.03)
     v = validate(_with_context(identify_sopdt(rec), rec), te)
     assert v.fit_percent > floor_te - 0.5
+
+
+@pytest.mark.parametrize("delay_s", [3e-3, 3.4e-3])
+def test_physical_simulation_is_the_package_simulator_with_friction(delay_s):
+    # reference: workbench.sim.simulate (batched, implicit Coulomb friction with sticking), open loop
+    from workbench.ident.validate import _simulate_one
+    from workbench.sim import Replay, discrete_plant, simulate
+
+    plant = discrete_plant(np.array([[0.0, 1.0], [-40 / 2e-3, -0.05 / 2e-3]]), np.array([0.0, 1 / 2e-3]),
+                           np.array([[1.0, 0.0]]), dt_s=DT, delay_s=delay_s, torque_per_amp_nm=1.5, coulomb_nm=0.3,
+                           velocity_index=1)
+    u = np.random.default_rng(0).standard_normal(3000)
+    ref = simulate(plant, Replay(u), np.zeros(u.size), load_torque_nm=np.full(u.size, -0.2),
+                   x0=[0.005, 0.0]).y_true[0, :, 0]
+    ours = _simulate_one(plant, u, load=-0.2, x0=(0.005, 0.0))
+    assert np.max(np.abs(ours - ref)) < 1e-12 * np.max(np.abs(ref))
+    assert np.count_nonzero(np.diff(ref) == 0) > 10  # the friction did stick somewhere: the test covers it

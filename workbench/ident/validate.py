@@ -182,7 +182,7 @@ def simulate_model(model, record: Record) -> tuple[np.ndarray, tuple[str, ...]]:
 
 
 def _simulate_physical(m: Mapping, record: Record, warns: list) -> np.ndarray:
-    from ..sim import Replay, discrete_plant, simulate
+    from ..sim import discrete_plant
 
     mass, damping, coulomb, offset = (float(m[k]) for k in ("mass", "damping", "coulomb", "offset"))
     stiffness = m.get("stiffness")
@@ -213,11 +213,43 @@ def _simulate_physical(m: Mapping, record: Record, warns: list) -> np.ndarray:
                            np.array([[1.0, 0.0]]), dt_s=dt, delay_s=float(m["delay_s"]),
                            torque_per_amp_nm=float(m["input_gain"]), coulomb_nm=max(coulomb, 0.0),
                            velocity_index=1, output_names=("q",))
-    n = record.n_samples
     # from rest at the model's own equilibrium K q = -offset (zero input, the spring balancing the offset)
-    res = simulate(plant, Replay(np.asarray(record.u, dtype=float)), np.zeros(n), load_torque_nm=np.full(n, -offset),
-                   x0=[-offset / k, 0.0])
-    return np.asarray(res.y_true[0, :, 0], dtype=float)
+    return _simulate_one(plant, np.asarray(record.u, dtype=float), load=-offset, x0=(-offset / k, 0.0))
+
+
+def _simulate_one(plant, u: np.ndarray, *, load: float, x0) -> np.ndarray:
+    """:func:`workbench.sim.simulate` of one 2-state open-loop plant with a held input and a constant load,
+    the same arithmetic (exact ZOH step, fractional delay, implicit Coulomb friction with sticking) on
+    Python floats: the batched simulator costs some 25 µs a step, this 2."""
+    n = u.size
+    m = int(plant.delay_samples[0])
+    gain = float(plant.torque_per_amp_nm[0])
+    ad = plant.ad[0]
+    bn, bo, bt = plant.b_new[0], plant.b_old[0], plant.b_torque[0]
+    tau_new = gain * np.concatenate([np.zeros(min(m, n)), u[: max(n - m, 0)]])
+    tau_old = gain * np.concatenate([np.zeros(min(m + 1, n)), u[: max(n - m - 1, 0)]])
+    # the forcing of every step, vectorised; only the state recursion and the friction are sequential
+    force = np.outer(tau_new, bn) + np.outer(tau_old, bo) + load * bt
+    f0, f1 = force[:, 0].tolist(), force[:, 1].tolist()
+    a00, a01, a10, a11 = (float(v) for v in ad.ravel())
+    g0, g1 = float(bt[0]), float(bt[1])
+    coulomb, stiction = float(plant.coulomb_nm[0]), float(plant.stiction_nm[0])
+    friction = stiction > 0
+    x_0, x_1 = float(x0[0]), float(x0[1])
+    stuck = x_1 == 0.0
+    out = [0.0] * n
+    for i in range(n):
+        out[i] = x_0
+        y0 = a00 * x_0 + a01 * x_1 + f0[i]
+        y1 = a10 * x_0 + a11 * x_1 + f1[i]
+        if friction:
+            f_stick = y1 / g1
+            stuck = abs(f_stick) <= (stiction if stuck else coulomb)
+            torque = f_stick if stuck else math.copysign(coulomb, f_stick) if f_stick != 0 else 0.0
+            y0 -= g0 * torque
+            y1 = 0.0 if stuck else y1 - g1 * torque
+        x_0, x_1 = y0, y1
+    return np.asarray(out)
 
 
 def validate(model, record: Record, *, init_window: int | None = None, path=None) -> Validation:
