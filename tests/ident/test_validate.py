@@ -209,11 +209,12 @@ def test_physical_simulation_is_the_package_simulator_with_friction(delay_s):
     from workbench.sim import Replay, discrete_plant, simulate
 
     plant = discrete_plant(np.array([[0.0, 1.0], [-40 / 2e-3, -0.05 / 2e-3]]), np.array([0.0, 1 / 2e-3]),
-                           np.array([[1.0, 0.0]]), dt_s=DT, delay_s=delay_s, torque_per_amp_nm=1.5, coulomb_nm=0.3,
+                           np.array([[1.0, 0.0]]), dt_s=DT, delay_s=delay_s, torque_per_amp_nm=1.5, coulomb_nm=1.0,
                            velocity_index=1)
     u = np.random.default_rng(0).standard_normal(3000)
-    ref = simulate(plant, Replay(u), np.zeros(u.size), load_torque_nm=np.full(u.size, -0.2),
-                   x0=[0.005, 0.0]).y_true[0, :, 0]
+    res = simulate(plant, Replay(u), np.zeros(u.size), load_torque_nm=np.full(u.size, -0.2), x0=[0.005, 0.0],
+                   keep_states=True)
+    ref = res.y_true[0, :, 0]
     ours = _simulate_one(plant, u, load=-0.2, x0=(0.005, 0.0))
     assert np.max(np.abs(ours - ref)) < 1e-12 * np.max(np.abs(ref))
-    assert np.count_nonzero(np.diff(ref) == 0) > 10  # the friction did stick somewhere: the test covers it
+    assert np.count_nonzero(res.x[0, :, 1] == 0) > 100  # the joint stuck often: the test covers the friction
