@@ -95,3 +95,12 @@ def test_info_suggests_the_intersample_for_a_smooth_input(tmp_path, capsys):
     assert "note:" not in capsys.readouterr().out
     assert main(["info", str(PRBS)]) == 0  # a held PRBS: no note
     assert "note:" not in capsys.readouterr().out
+
+
+def test_quick_validation_benchmark(tmp_path, capsys):
+    out = tmp_path / "bench"
+    assert main(["bench", "--quick", "--only", "validate", "--out", str(out), "--quiet"]) == 0, capsys.readouterr().err
+    res = json.loads((out / "results.json").read_text())
+    assert set(res["validate_time_s"]) == {"arx", "sopdt (zoh)", "sopdt (bl, FFT)", "physical", "narx"}
+    assert all(t < res["validate_target_s"] for t in res["validate_time_s"].values())
+    assert res["narx_selection_time_s"] > 0 and res["narx_vs_arx_identify_time_ratio"] > 0

@@ -260,6 +260,9 @@ def _summary_lines(ident) -> list[str]:
         return [f"ARX  na={v['na']} nb={v['nb']} nk={v['nk']} (chosen by {v['criterion']})",
                 "  a = [" + ", ".join(f"{x:.6g}" for x in v["a"]) + "]",
                 "  b = [" + ", ".join(f"{x:.6g}" for x in v["b"]) + "]",
+                f"  y = {v['y_offset']:.6g} + q^-nk B/A (u - {v['u_offset']:.6g}); estimator {v['estimator']}, "
+                + (f"prefiltered to {v['prefilter_hz'][0]:.3g}-{v['prefilter_hz'][1]:.3g} Hz" if v["prefilter_hz"]
+                   else "no prefilter"),
                 f"  fit = {v['fit_percent']:.2f} % (simulation, {v['fit_on']}); residual tests on the same data: "
                 f"whiteness p = {v['whiteness_p']:.2g}, input independence p = {v['independence_p']:.2g}"]
     if ident.kind == "narx":
