@@ -218,3 +218,24 @@ def test_physical_simulation_is_the_package_simulator_with_friction(delay_s):
     ours = _simulate_one(plant, u, load=-0.2, x0=(0.005, 0.0))
     assert np.max(np.abs(ours - ref)) < 1e-12 * np.max(np.abs(ref))
     assert np.count_nonzero(res.x[0, :, 1] == 0) > 100  # the joint stuck often: the test covers the friction
+
+
+def test_non_periodic_bl_record_is_refined_in_the_time_domain():
+    # a band-limited random input (not periodic: a Welch FRF start); the output-error refinement,
+    # simulated band-limited, lands closer to the truth than the start, at the noise floor
+    import scipy.signal
+
+    sos = scipy.signal.butter(6, 40, fs=FS, output="sos")
+    err_frf, err_td = [], []
+    for seed in range(4):
+        rng = np.random.default_rng(seed)
+        u = scipy.signal.sosfiltfilt(sos, rng.standard_normal(20000))
+        y0 = simulate_sopdt(TRUE, u, dt_s=DT, intersample="bl")
+        y = y0 + 0.1 * np.std(y0) * rng.standard_normal(u.size)
+        rec = make_record(np.arange(u.size) * DT, {"u": u, "y": y}, intersample="bl", band_hz=(0.5, 40.0))
+        fit = fit_sopdt(rec)
+        assert fit.refined
+        assert fit.fit_percent > fit_percent(y[2000:], y0[2000:]) - 0.3
+        for errs, m in ((err_frf, fit.frf_model), (err_td, fit.model)):
+            errs.append([(getattr(m, k) - getattr(TRUE, k)) / getattr(TRUE, k) for k in ("b0", "a1", "a0")])
+    assert np.sqrt(np.mean(np.square(err_td))) < np.sqrt(np.mean(np.square(err_frf)))

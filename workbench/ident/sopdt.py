@@ -12,9 +12,10 @@ either ignores the intersample behaviour or rounds the delay to samples. Here:
    record's intersample behaviour: for ``zoh`` records (the rig's DAC) it is the exact
    ZOH discretisation with the fractional delay, so the half-sample lag of the hold does
    not leak into the delay estimate; for ``bl`` (band-limited) it is H(jω)·e^{−jωτ}.
-3. **Time domain**: output-error refinement, simulating the exact ZOH model (fractional
-   delay included) on the record's input and matching the measured output after the
-   transient.
+3. **Time domain**: output-error refinement, simulating the model on the record's input
+   with its intersample (the exact ZOH model with its fractional delay, or the band-limited
+   sampling of the continuous response for a non-periodic ``bl`` record, whose Welch FRF is
+   only a start) and matching the measured output after the transient.
 
 Confidence intervals (95 %) come from the frequency-domain stage, where the noise level
 of each line is measured from the spread between periods (the time-domain residuals
@@ -418,8 +419,9 @@ def fit_sopdt(record: Record, *, band_hz=None, transient_periods: int | None = N
     record : a record, periodic (FRF from the periods) or not (H1/Welch FRF).
     band_hz : frequency band used (default: the record's excitation band).
     transient_periods : periods dropped as transient (default from the record's meta, else 1).
-    refine : run the time-domain output-error refinement (ZOH records only; a ``bl``
-        record keeps the frequency-domain estimate, and ``refined`` says which ran).
+    refine : run the time-domain output-error refinement (ZOH records, and non-periodic ``bl``
+        records simulated band-limited; a periodic ``bl`` record keeps the frequency-domain
+        estimate, and ``refined`` says which ran).
         ``fit_percent`` is always computed with the record's intersample (:func:`simulate_sopdt`).
     max_delay_s : upper bound of the delay search.
     frf : a precomputed FRF of this record (saves recomputing it).
@@ -469,9 +471,11 @@ def fit_sopdt(record: Record, *, band_hz=None, transient_periods: int | None = N
         return y_hat[start:] - y_hat[start:].mean() + y_mean
 
     model, refined, shift = model_f, False, {}
-    # the time-domain stage simulates the ZOH model; a band-limited record keeps its
-    # frequency-domain estimate (simulating it would reimpose the hold it does not have)
-    if refine and record.intersample == "zoh":
+    # the time-domain stage simulates the model with the record's intersample (exact ZOH, or the
+    # band-limited sampling of the continuous response); a periodic bl record keeps its
+    # frequency-domain estimate, whose lines are weighted by their measured noise, while a
+    # non-periodic one, whose Welch FRF is only a start, is refined
+    if refine and (record.intersample == "zoh" or not record.period_samples):
         scale = np.array([abs(model_f.b0), model_f.a1, model_f.a0, max(model_f.delay_s, dt)])
 
         def resid(x):
