@@ -104,3 +104,10 @@ def test_quick_validation_benchmark(tmp_path, capsys):
     assert set(res["validate_time_s"]) == {"arx", "sopdt (zoh)", "sopdt (bl, FFT)", "physical", "narx"}
     assert all(t < res["validate_target_s"] for t in res["validate_time_s"].values())
     assert res["narx_selection_time_s"] > 0 and res["narx_vs_arx_identify_time_ratio"] > 0
+
+
+def test_the_model_file_is_never_an_output(models, tmp_path, capsys):
+    copy = tmp_path / "m.json"
+    copy.write_text(models["arx"].read_text())
+    _refused(capsys, "validate", copy, MULTISINE, "--json", copy, "--force")
+    assert json.loads(copy.read_text())["model"] == "arx"

@@ -365,7 +365,12 @@ def _cmd_validate(args) -> int:
     from .files import atomic_write_all, json_bytes
     from .ident.validate import check_model, validate
 
-    _check_outputs(args, ("--plot", args.plot), ("--json", args.json))
+    from .data import sidecar_path
+    from .files import check_outputs
+
+    # the model file is an input too: never written over, even with --force
+    check_outputs((("--plot", args.plot), ("--json", args.json)), force=args.force,
+                  protected=(args.data, sidecar_path(args.data), args.model))
     try:
         text = Path(args.model).read_text(encoding="utf-8")
     except (OSError, UnicodeDecodeError) as exc:
