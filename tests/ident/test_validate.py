@@ -120,6 +120,14 @@ def test_model_checks_are_one_line_data_errors():
         check_model({"model": "lqg"})
     with pytest.raises(DataError, match="lacks .*y_offset"):
         check_model({k: v for k, v in _sopdt_dict(TRUE, "bl").items() if k != "y_offset"})
+    arx1 = dict(model="arx", na=1, nb=1, nk=0, a=[1, -0.5], b=[1.0], u_offset=0, y_offset=0, input="u",
+                output="y", dt_s=DT, intersample="bl")
+    with pytest.raises(DataError, match="do not match na"):
+        check_model({**arx1, "a": [1, -0.5, 0.1]})
+    with pytest.raises(DataError, match="list of finite numbers"):
+        check_model({**arx1, "b": "1.0"})
+    with pytest.raises(DataError, match="finite number"):
+        check_model({**_sopdt_dict(TRUE, "bl"), "a0": None})
     with pytest.raises(DataError, match="output is 'qm'"):
         validate({**_sopdt_dict(TRUE, "bl"), "output": "qm"}, rec)
     with pytest.raises(DataError, match="sampled at"):

@@ -113,7 +113,46 @@ def check_model(model, *, path=None) -> dict:
                         "'workbench identify --json')", path=path)
     if not _number(model, "dt_s", path) > 0:
         raise DataError("model field 'dt_s' must be > 0", path=path)
+    numbers = {"arx": ("u_offset", "y_offset"), "sopdt": ("b0", "a1", "a0", "delay_s", "y_offset"),
+               "physical": ("mass", "damping", "coulomb", "offset", "delay_s", "input_gain"),
+               "narx": ("u_offset", "y_offset", "u_scale", "y_scale")}[kind]
+    for key in numbers:
+        _number(model, key, path)
+    if kind == "arx":
+        na, nb, nk = (_whole(model, k, path) for k in ("na", "nb", "nk"))
+        a, b = _vector(model, "a", path), _vector(model, "b", path)
+        if a.size != na + 1 or a[0] != 1.0 or b.size != nb:
+            raise DataError(f"the ARX polynomials do not match na = {na}, nb = {nb} (a = [1, a1..a_na], "
+                            "b = [b0..b_{nb-1}])", path=path)
+    elif kind == "narx":
+        terms, coefs = model["terms"], _vector(model, "coefficients", path)
+        if (not isinstance(terms, list) or len(terms) != coefs.size
+                or not all(isinstance(t, list) and all(isinstance(c, int) and not isinstance(c, bool) for c in t)
+                           for t in terms)):
+            raise DataError("the NARX 'terms' must be one list of integer codes per coefficient", path=path)
+        xlag = model["xlag"]
+        if not isinstance(xlag, list) or not xlag or not all(isinstance(v, int) and v >= 0 for v in xlag):
+            raise DataError("the NARX 'xlag' must be a list of input lags", path=path)
+        _whole(model, "ylag", path)
     return dict(model)
+
+
+def _whole(d: Mapping, key: str, where) -> int:
+    v = d[key]
+    if isinstance(v, bool) or not isinstance(v, int) or v < 0:
+        raise DataError(f"model field {key!r} must be a whole number >= 0, got {v!r}", path=where)
+    return v
+
+
+def _vector(d: Mapping, key: str, where) -> np.ndarray:
+    v = d[key]
+    try:
+        a = np.asarray(v, dtype=float)
+    except (TypeError, ValueError):
+        a = None
+    if a is None or a.ndim != 1 or a.size == 0 or not np.all(np.isfinite(a)) or isinstance(v, (str, bytes)):
+        raise DataError(f"model field {key!r} must be a non-empty list of finite numbers", path=where)
+    return a
 
 
 def _poles_arx(m: Mapping) -> np.ndarray:
