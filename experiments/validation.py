@@ -26,13 +26,28 @@ EMPS_MODELS = [
     ("NARX (FROLS)", "narx", {}),
 ]
 #: Seconds of each test record drawn in the overlay figures (whole records are 12-25 s).
-ZOOM_S = {"knee": (4.0, 6.0), "EMPS": (12.0, 15.0)}
+ZOOM_S = {"knee": (4.0, 6.0), f"knee {0.15:g} A": (4.0, 6.0), "EMPS": (12.0, 15.0)}
+
+
+#: Current amplitude (A) of the friction-dominated knee records: the Coulomb and stiction torques
+#: (0.025 and 0.032 N·m) are some 40 % of the drive's 0.06 N·m.
+LOW_A = 0.15
+
+
+def _low_amplitude_records(seed):
+    from workbench.params import retuned_build
+    from workbench.synth import prbs_record, random_record
+
+    p = retuned_build()
+    return (prbs_record(p, amplitude_a=LOW_A, seed=seed),
+            random_record(p, rms_a=LOW_A, duration_s=12.0, seed=seed + 1))
 
 
 def _cases():
     emps = emps_data_dir()
     return [
         ("knee", "datasets/knee_prbs.csv", "datasets/knee_multisine_5_30hz.csv", None, None, KNEE_MODELS),
+        (f"knee {LOW_A:g} A", "synth:prbs", "synth:random", None, None, KNEE_MODELS),
         # the EMPS ran in closed loop: the linear and NARX models map the reference qg to the position qm
         ("EMPS", emps / "DATA_EMPS.mat", emps / "DATA_EMPS_PULSES.mat", "qg", "qm", EMPS_MODELS),
         # the rigid inverse-dynamics model is simulated in the benchmark's own loop (validate does it)
@@ -47,11 +62,16 @@ def build(report, *, seed):
     repo = Path(__file__).resolve().parent.parent
     rows, curves = [], {}
     for case, train, test, inp, out, models in _cases():
-        train, test = (p if Path(p).is_absolute() else repo / p for p in (train, test))
-        tr = read_any(train, input=inp, output=out)
-        te = read_any(test, input=inp, output=out)
+        if str(train).startswith("synth:"):
+            tr, te = _low_amplitude_records(seed)
+            train_name, test_name = f"PRBS ±{LOW_A:g} A (synth)", f"white {LOW_A:g} A rms (synth)"
+        else:
+            train, test = (p if Path(p).is_absolute() else repo / p for p in (train, test))
+            tr = read_any(train, input=inp, output=out)
+            te = read_any(test, input=inp, output=out)
+            train_name, test_name = train.name, test.name
         for label, kind, opts in models:
-            row = dict(case=case, model=label, train=train.name, test=test.name, columns=f"{tr.input} -> {tr.output}")
+            row = dict(case=case, model=label, train=train_name, test=test_name, columns=f"{tr.input} -> {tr.output}")
             try:
                 ident = identify_record(tr, model=kind, **opts)
                 v = validate(ident, te)
@@ -63,7 +83,7 @@ def build(report, *, seed):
             rows.append({**row, "held-out fit %": float(held) if held is not None else float("nan"),
                          "test fit %": v.fit_percent, "test rms": v.rms, "init window": v.init_window,
                          "note": "; ".join((*ident.warnings, *v.warnings))})
-            curves.setdefault((case, test.name, te.output, te.units.get(te.output, "")), []).append(
+            curves.setdefault((case, test_name, te.output, te.units.get(te.output, "")), []).append(
                 (label, v))
 
     report.text("""
@@ -78,6 +98,9 @@ it is the inverse-dynamics fit of the force, not a simulation.
 * **knee**: the simulated knee (4th order with the cable mode, Coulomb friction and
   stiction, 7 ms delay, LVDT noise), trained on the PRBS record, tested on the 5-30 Hz
   multisine record (another excitation, the same joint).
+* **knee 0.15 A**: the same joint driven seven times weaker (synthesised here, seeded), so
+  that Coulomb friction and stiction are some 40 % of the drive torque: the nonlinear case.
+  Trained on a ±0.15 A PRBS, tested on a 0.15 A rms white current.
 * **EMPS**: the real drive, measured in closed loop. The linear and NARX models map the
   reference `qg` to the position `qm`; trained on `DATA_EMPS.mat`, tested on
   `DATA_EMPS_PULSES.mat`, whose force pulses are a disturbance no model sees. The rigid
@@ -87,6 +110,30 @@ it is the inverse-dynamics fit of the force, not a simulation.
     report.section("Test scores")
     report.table(rows, columns=["case", "model", "columns", "held-out fit %", "test fit %", "test rms", "init window",
                                 "note"], digits=5)
+    lines, friction_note = [], False
+    for case in dict.fromkeys(r["case"] for r in rows):
+        scored = [r for r in rows if r["case"] == case and np.isfinite(r["test fit %"])]
+        if not scored:
+            continue
+        best = max(scored, key=lambda r: r["test fit %"])
+        narx = [r for r in scored if r["model"].startswith("NARX")]
+        linear = [r for r in scored if r["model"].startswith(("ARX", "SOPDT"))]
+        line = f"* **{case}**: best test fit {best['test fit %']:.2f} % ({best['model']})"
+        if narx and linear:
+            lin = max(linear, key=lambda r: r["test fit %"])
+            verdict = "above" if narx[0]["test fit %"] > lin["test fit %"] else "below"
+            line += (f"; NARX {narx[0]['test fit %']:.2f} %, {verdict} the best linear model "
+                     f"({lin['model']}, {lin['test fit %']:.2f} %)")
+        lines.append(line + ".")
+        if case.startswith("knee ") and narx and linear and verdict == "below":
+            friction_note = True
+    report.text("\n".join(lines))
+    if friction_note:
+        report.text("""
+The polynomial NARX is ranked by FROLS on one-step error reduction; Coulomb friction and
+stiction are not polynomial in the lagged signals, and on the friction-dominated knee it
+stays below the linear models (the physical model has the Coulomb term itself).
+""")
     for (case, test_name, y_name, unit), items in curves.items():
         v0 = items[0][1]
         lo, hi = ZOOM_S.get(case, (v0.t[0], v0.t[-1]))
@@ -95,7 +142,7 @@ it is the inverse-dynamics fit of the force, not a simulation.
                          [{"y": v.y_sim[keep], "label": f"{label} ({v.fit_percent:.1f} %)"} for label, v in items],
                          title=f"{case}: {test_name}, measured and simulated ({lo:g}-{hi:g} s)",
                          y_label=f"{y_name} ({unit})" if unit else y_name)
-        name = f"overlay_{case.lower()}_{y_name}_{len(items)}"
+        name = f"overlay_{case.lower().replace(' ', '_').replace('.', '')}_{y_name}_{len(items)}"
         report.figure(fig, name, f"{case} test record {test_name}: measured output and each model's free-run "
                       f"simulation ({lo:g}-{hi:g} s shown), with the errors below; test fit in the legend.")
     report.results.update({
