@@ -7,7 +7,6 @@ import pytest
 
 from workbench.cli import main
 from workbench.data import make_record
-from workbench.ident.arx import fit_percent
 from workbench.ident.identify import _with_context, identify_arx, identify_narx
 from workbench.ident.narx import fit_narx, simulate_narx
 from workbench.ident.validate import validate

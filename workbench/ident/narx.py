@@ -26,7 +26,6 @@ Only the term codes and coefficients are kept, so the model re-simulates without
 from __future__ import annotations
 
 import math
-from collections.abc import Mapping
 from dataclasses import dataclass
 
 import numpy as np
