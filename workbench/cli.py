@@ -384,13 +384,13 @@ def _cmd_validate(args) -> int:
     _record_warnings(rec, args)
     v = validate(m, rec, init_window=args.init_window, path=args.model)
     unit = rec.units.get(rec.output, "")
-    print(f"{args.data}: {m['model']} model from {args.model} simulated free-run from rest on '{rec.input}' "
+    print(f"{args.data}: {m['model']} model from {args.model} simulated {v.driven_by} "
           f"({rec.n_samples} samples at {rec.fs_hz:g} Hz, intersample {rec.intersample})")
     print(f"  fit = {v.fit_percent:.2f} %, rms = {v.rms:.4g} {unit}".rstrip()
           + f" over {v.n_samples} samples after an init window of {v.init_window}")
     for w in v.warnings:
         _warn(f"{args.data}: {w}")
-    files = []
+    files = []  # both or neither, atomically
     if args.plot is not None:
         from .report import overlay, png_bytes
 

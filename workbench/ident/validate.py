@@ -64,7 +64,8 @@ class Validation:
     """A model simulated on a record: scores over the samples after ``init_window``.
 
     ``t``, ``y``, ``y_sim`` are the whole record's (the scored samples are
-    ``[init_window:]``); ``intersample`` is the record's, as simulated.
+    ``[init_window:]``); ``intersample`` is the record's, as simulated; ``driven_by`` says
+    how it was simulated (free run on the record's input, or the EMPS loop on its reference).
     """
 
     kind: str
@@ -77,11 +78,13 @@ class Validation:
     y: np.ndarray
     y_sim: np.ndarray
     warnings: tuple[str, ...] = ()
+    driven_by: str = ""
 
     def to_dict(self) -> dict:
         """The scores, flat and JSON-ready (no arrays)."""
         return dict(model=self.kind, rms=self.rms, fit_percent=self.fit_percent, n_samples=self.n_samples,
-                    init_window=self.init_window, intersample=self.intersample, warnings=list(self.warnings))
+                    init_window=self.init_window, intersample=self.intersample, driven_by=self.driven_by,
+                    warnings=list(self.warnings))
 
 
 def _number(d: Mapping, key: str, where) -> float:
@@ -342,9 +345,13 @@ def validate(model, record: Record, *, init_window: int | None = None, path=None
         fit = float(100.0 * (1.0 - np.linalg.norm(e) / ref)) if ref > 0 else float("nan")
         if not ref > 0:
             warns.append("the output is constant after the init window: the fit is undefined")
+    rigid = m["model"] == "physical" and not m.get("stiffness")
+    driven = ("from rest in the EMPS closed loop driven by 'qg'" + (" and 'pulses'" if "pulses" in record.signals
+                                                                       else "") if rigid
+              else f"free-run from rest on '{record.input}'")
     return Validation(kind=m["model"], rms=rms, fit_percent=fit, n_samples=int(yy.size), init_window=init_window,
                       intersample=record.intersample, t=np.asarray(record.t), y=y, y_sim=np.asarray(y_sim),
-                      warnings=tuple(warns))
+                      warnings=tuple(warns), driven_by=driven)
 
 
 #: An input whose spectrum ends below this fraction of Nyquist, with (almost) no repeated
