@@ -219,6 +219,15 @@ def _cmd_info(args) -> int:
         print(f"  excitation band: {rec.band_hz[0]:g}-{rec.band_hz[1]:g} Hz")
     if rec.description:
         print(f"  {rec.description}")
+    from .data import sidecar_path
+    from .ident.validate import intersample_hint
+
+    side = sidecar_path(args.data)
+    declared = side.is_file() and '"intersample"' in side.read_text(encoding="utf-8", errors="replace")
+    # (a .mat record has no sidecar to declare it in)
+    hint = None if declared or Path(args.data).suffix.lower() != ".csv" else intersample_hint(rec)
+    if hint is not None:
+        print(f"  note: {hint}")
     return 0
 
 
@@ -251,8 +260,20 @@ def _summary_lines(ident) -> list[str]:
         return [f"ARX  na={v['na']} nb={v['nb']} nk={v['nk']} (chosen by {v['criterion']})",
                 "  a = [" + ", ".join(f"{x:.6g}" for x in v["a"]) + "]",
                 "  b = [" + ", ".join(f"{x:.6g}" for x in v["b"]) + "]",
+                f"  y = {v['y_offset']:.6g} + q^-nk B/A (u - {v['u_offset']:.6g}); estimator {v['estimator']}, "
+                + (f"prefiltered to {v['prefilter_hz'][0]:.3g}-{v['prefilter_hz'][1]:.3g} Hz" if v["prefilter_hz"]
+                   else "no prefilter"),
                 f"  fit = {v['fit_percent']:.2f} % (simulation, {v['fit_on']}); residual tests on the same data: "
                 f"whiteness p = {v['whiteness_p']:.2g}, input independence p = {v['independence_p']:.2g}"]
+    if ident.kind == "narx":
+        shown = ", ".join(f"{c:+.4g}·{n}" for c, n in zip(v["coefficients"], v["term_names"]))
+        return [f"NARX  polynomial degree {v['degree']}, output lags 1..{v['ylag']}, input lags "
+                f"{v['xlag'][0]}..{v['xlag'][-1]} (delay {v['nk']} samples estimated); {v['n_terms']} of "
+                f"{v['max_terms']} FROLS-ranked terms kept by {v['criterion']}",
+                f"  (normalised: w = (y - {v['y_offset']:.6g}) / {v['y_scale']:.6g}, "
+                f"x = (u - {v['u_offset']:.6g}) / {v['u_scale']:.6g}; y/u lags name w/x)",
+                f"  w(k) = {shown}",
+                f"  fit = {v['fit_percent']:.2f} % (free-run simulation, {v['fit_on']})"]
     lines = ["inverse dynamics  force = M q'' + Fv q' + Fc sign(q')" + (" + K q" if "stiffness" in v else "")
              + " + offset",
              f"  mass     M  = {v['mass']:.6g}", f"  viscous  Fv = {v['damping']:.6g}",
@@ -314,10 +335,17 @@ def _cmd_identify(args) -> int:
     rec = read_any(args.data, input=args.input, output=args.output)
     _record_warnings(rec, args)
     band = _band(args.band)
+    if args.model != "arx" and (args.no_prefilter or args.estimator is not None):
+        raise WorkbenchError("--no-prefilter and --estimator apply to the arx model")
+    narx = dict(ylag=args.ylag, xlag=args.xlag, degree=args.degree, max_terms=args.max_terms)
+    if args.model != "narx" and (any(v is not None for v in narx.values()) or args.criterion is not None):
+        raise WorkbenchError("--ylag, --xlag, --degree, --max-terms and --criterion apply to the narx model")
+    narx["criterion"] = args.criterion or "validation"
     ident = identify_record(rec, model=args.model, band_hz=band,
                             stiffness_nm_per_rad=args.stiffness, spring_n_per_m=args.spring,
                             input_gain_nm_per_a=args.input_gain, no_stiffness=args.no_stiffness,
-                            progress=_show_progress(args, rec.n_samples))
+                            progress=_show_progress(args, rec.n_samples), prefilter=not args.no_prefilter,
+                            estimator=args.estimator or "ls", narx=narx if args.model == "narx" else None)
     print(f"{args.data}: {rec.n_samples} samples at {rec.fs_hz:g} Hz, input '{rec.input}', output '{rec.output}'")
     print("\n".join(_summary_lines(ident)))
     for w in ident.warnings:
@@ -326,6 +354,56 @@ def _cmd_identify(args) -> int:
         atomic_write_json(args.json, {"model": ident.kind, "data": str(args.data), **ident.values,
                                       "warnings": list(ident.warnings)})
         print(f"wrote {args.json}")
+    return 0
+
+
+def _cmd_validate(args) -> int:
+    import json
+
+    from .data import read_any
+    from .errors import DataError
+    from .files import atomic_write_all, json_bytes
+    from .ident.validate import check_model, validate
+
+    from .data import sidecar_path
+    from .files import check_outputs
+
+    # the model file is an input too: never written over, even with --force
+    check_outputs((("--plot", args.plot), ("--json", args.json)), force=args.force,
+                  protected=(args.data, sidecar_path(args.data), args.model))
+    try:
+        text = Path(args.model).read_text(encoding="utf-8")
+    except (OSError, UnicodeDecodeError) as exc:
+        raise DataError(f"cannot read the model file ({getattr(exc, 'strerror', None) or exc})", path=args.model) from None
+    try:
+        saved = json.loads(text)
+    except json.JSONDecodeError as exc:
+        raise DataError(f"not a workbench model file (not JSON: {exc.msg} at line {exc.lineno})", path=args.model) from None
+    m = check_model(saved, path=args.model)
+    rec = read_any(args.data, input=m["input"], output=m["output"])
+    _record_warnings(rec, args)
+    v = validate(m, rec, init_window=args.init_window, path=args.model)
+    unit = rec.units.get(rec.output, "")
+    print(f"{args.data}: {m['model']} model from {args.model} simulated {v.driven_by} "
+          f"({rec.n_samples} samples at {rec.fs_hz:g} Hz, intersample {rec.intersample})")
+    print(f"  fit = {v.fit_percent:.2f} %, rms = {v.rms:.4g} {unit}".rstrip()
+          + f" over {v.n_samples} samples after an init window of {v.init_window}")
+    for w in v.warnings:
+        _warn(f"{args.data}: {w}")
+    files = []  # both or neither, atomically
+    if args.plot is not None:
+        from .report import overlay, png_bytes
+
+        fig, _ = overlay(v.t, v.y, [{"y": v.y_sim, "label": f"{m['model']} (fit {v.fit_percent:.1f} %)"}],
+                         init_window=v.init_window, title=f"{Path(args.model).name} on {Path(args.data).name}",
+                         y_label=f"{rec.output} ({unit})" if unit else rec.output)
+        files.append((args.plot, png_bytes(fig)))
+    if args.json is not None:
+        files.append((args.json, json_bytes({**v.to_dict(), "model_file": str(args.model), "data": str(args.data)})))
+    atomic_write_all(files)
+    for flag, path in (("--plot", args.plot), ("--json", args.json)):
+        if path is not None:
+            print(f"wrote {path}")
     return 0
 
 
@@ -366,6 +444,17 @@ def _cmd_retune(args) -> int:
         })
         print(f"wrote {args.json}")
     return 0
+
+
+def _whole(text: str) -> int:
+    """argparse type: a whole number >= 0."""
+    try:
+        v = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"'{text}' is not a whole number") from None
+    if v < 0:
+        raise argparse.ArgumentTypeError(f"must be >= 0, got {v}")
+    return v
 
 
 def _count_arg(text: str) -> int:
@@ -536,7 +625,7 @@ def build_parser() -> argparse.ArgumentParser:
 
     s = sub.add_parser("identify", help="identify a model from a record (CSV or .mat, e.g. the EMPS files)")
     s.add_argument("data", type=Path)
-    s.add_argument("--model", choices=["sopdt", "arx", "physical"], default="sopdt")
+    s.add_argument("--model", choices=["sopdt", "arx", "physical", "narx"], default="sopdt")
     s.add_argument("--band", nargs=2, type=_positive, metavar=("LO", "HI"), help="frequency band in Hz (sopdt)")
     s.add_argument("--input", default=None, help="input column (default from the sidecar, else 'u')")
     s.add_argument("--output", default=None, help="output column (default from the sidecar, else 'y')")
@@ -548,10 +637,33 @@ def build_parser() -> argparse.ArgumentParser:
     known.add_argument("--input-gain", type=_input_gain, default=None, metavar="G",
                        help="known current-to-torque gain, N·m/A (sopdt mapping; physical: scales the input)")
     s.add_argument("--no-stiffness", action="store_true", help="physical model without the K q term (rigid joint)")
-    s.add_argument("--json", type=Path, default=None, metavar="PATH", help="write the estimates as a flat JSON object")
+    s.add_argument("--no-prefilter", action="store_true",
+                   help="arx: no prefilter to the excited band (default: band-pass when the band is known or found)")
+    s.add_argument("--estimator", choices=["ls", "iv"], default=None,
+                   help="arx: least squares (default) or instrumental variables (iv4-like, for output noise)")
+    s.add_argument("--ylag", type=_count_arg, default=None, metavar="N", help="narx: output lags 1..N (default 6)")
+    s.add_argument("--xlag", type=_count_arg, default=None, metavar="N",
+                   help="narx: N input lags from the estimated delay (default 10)")
+    s.add_argument("--degree", type=_count_arg, default=None, metavar="D", help="narx: polynomial degree (default 2)")
+    s.add_argument("--max-terms", type=_count_arg, default=None, metavar="N",
+                   help="narx: terms FROLS ranks (default 30)")
+    s.add_argument("--criterion", choices=["validation", "aic", "bic"], default=None,
+                   help="narx: how many ranked terms to keep: free-run fit on the held-out part (default), AIC or BIC")
+    s.add_argument("--json", type=Path, default=None, metavar="PATH",
+                   help="write the estimates as a flat JSON object (what 'workbench validate' reads)")
     s.add_argument("--force", action="store_true", help="overwrite an existing --json file")
     s.add_argument("--quiet", action="store_true", help="no progress bar (shown on a terminal for records over 200 000 samples)")
     s.set_defaults(func=_cmd_identify)
+
+    s = sub.add_parser("validate", help="simulate a saved model (identify --json) free-run on another record and score it")
+    s.add_argument("model", type=Path, metavar="MODEL.json")
+    s.add_argument("data", type=Path)
+    s.add_argument("--init-window", type=_whole, default=None, metavar="N",
+                   help="samples not scored at the start (default: until the model's slowest mode decays to 1 %%)")
+    s.add_argument("--plot", type=Path, default=None, metavar="PATH.png", help="measured vs simulated output")
+    s.add_argument("--json", type=Path, default=None, metavar="PATH", help="write rms, fit_percent, n_samples, ...")
+    s.add_argument("--force", action="store_true", help="overwrite existing --plot/--json files")
+    s.set_defaults(func=_cmd_validate)
 
     s = sub.add_parser("retune", help="identify a new open-loop record and redesign LQG and PID with the same weights")
     s.add_argument("data", type=Path)
