@@ -97,7 +97,7 @@ def overlay(t, y, curves: Sequence[Mapping[str, Any]], *, init_window: int = 0, 
     """
     t, y = np.asarray(t, dtype=float), np.asarray(y, dtype=float)
     step = max(1, t.size // max_points)
-    fig, (ax_y, ax_e) = figure(2, 1, sharex=True)
+    fig, (ax_y, ax_e) = figure(2, 1, sharex=True, width_in=STYLE["figure.figsize"][0] * 1.4)
     with plt.rc_context(STYLE):
         ax_y.plot(t[::step], y[::step], color="0.2", lw=1.0, label="measured")
         for c in curves:
@@ -108,9 +108,12 @@ def overlay(t, y, curves: Sequence[Mapping[str, Any]], *, init_window: int = 0, 
             for ax in (ax_y, ax_e):
                 ax.axvspan(t[0], t[min(init_window, t.size - 1)], color="0.9", zorder=0)
         ax_y.set_ylabel(y_label)
-        ax_e.set_ylabel("measured − simulated")
+        # the error is in the output's unit: the one in y_label's parentheses, if it has one
+        unit = y_label[y_label.rfind("(") + 1:y_label.rfind(")")] if y_label.endswith(")") and "(" in y_label else ""
+        ax_e.set_ylabel(f"measured − simulated ({unit})" if unit else "measured − simulated")
         ax_e.set_xlabel("time (s)")
-        ax_y.legend(loc="best")
+        # outside the axes: with five models over a busy record no corner is free of data
+        fig.legend(*ax_y.get_legend_handles_labels(), loc="outside right upper")
         if title:
             ax_y.set_title(title)
     return fig, (ax_y, ax_e)
