@@ -1,0 +1,636 @@
+"""The closed loop compiled: :func:`workbench.sim.simulate`'s step and the fixed controllers in one numba loop.
+
+The numpy simulator (:mod:`workbench.sim`) makes ~55 numpy calls per sample on (N,) arrays,
+so it costs a few hundred µs per step whatever N. Here the whole step of one scenario (sensors
+``y = C x``, noise and quantisation, the controller, the ring-buffered fractional delay,
+saturation, the implicit Coulomb/stiction friction, the exact ZOH update) is scalar code
+compiled with numba: the time loop runs inside, scenarios outside in a ``prange`` (the
+scenarios are independent), the state stays in registers and L1, and each output is written
+once. The numpy path stays the reference: same equations in the same order, the same noise
+(the per-scenario streams of :func:`workbench.sim._noise_source`, drawn in numpy in the same
+1024-sample blocks and handed to the kernel block by block), so the two agree to rounding
+(``tests/test_kernel.py``: 1e-10 relative for every controller the kernel runs).
+
+Controllers the kernel runs (exact types; a subclass may override ``step``, so it runs on
+the numpy path): :class:`workbench.control.lqg.LqgController` (any ``delay_compensation``,
+one or two measured outputs), :class:`workbench.control.lqg_kf.KalmanLqgController`
+(``lqg_kf``) and :class:`workbench.control.pid.PidController`. Anything else (the MRAS
+layers, the self-tuning LQG, a researcher's prototype) runs on the numpy path through the
+:class:`workbench.sim.Controller` protocol: :func:`supported` says which.
+
+Two ways out:
+
+* :func:`simulate_compiled`: the full :class:`workbench.sim.SimResult`, like ``simulate``;
+* :func:`sweep_metrics`: only the sweep's per-scenario metrics (those of
+  :func:`workbench.control.robustness.tracking_metrics` and ``loop_stable``), accumulated
+  in the loop. No trace is kept: the stability criterion's deviation ``y(t) − y(t − P)``
+  needs the last P samples of the true LVDT (P the reference's period, 250 for the 4 Hz
+  sine), a ring of P values per scenario, and nothing else.
+
+Compilation: one function, ``cache=True`` (numba's on-disk cache beside this file, or in
+``NUMBA_CACHE_DIR``), so only the first process on a machine pays it (tens of seconds
+on a slow two-core machine, measured in the benchmarks); later processes load it in about
+a second.
+"""
+
+from __future__ import annotations
+
+import math
+import os
+from dataclasses import dataclass
+
+import numpy as np
+
+from .sim import DiscretePlant, SimResult, _noise_source
+
+__all__ = ["supported", "unsupported_reason", "simulate_compiled", "sweep_metrics", "KernelMetrics", "NOISE_BLOCK"]
+
+#: Samples per noise block: must be the numpy path's (``simulate``'s ``chunk``) so the streams align.
+NOISE_BLOCK = 1024
+
+_NONE, _LQG, _KF, _PID = 0, 1, 2, 3
+_MODES = {"none": 0, "aligned": 1, "predict": 2}
+#: metric accumulators per scenario (columns of ``acc``), then one per deviation window
+(_A_E2, _A_Y2, _A_R2, _A_PEAK_TAU, _A_RATE2, _A_PREV_TAU, _A_SAT_W, _A_FINITE, _A_MAX_Y_HALF, _A_SAT_HALF,
+ _A_PEAK_Y, _A_DEV) = range(12)
+
+
+def _jit():
+    import numba
+
+    return numba
+
+
+_kernel_fn = None
+
+
+def _compiled():
+    global _kernel_fn
+    if _kernel_fn is None:
+        _kernel_fn = _build()
+    return _kernel_fn
+
+
+def _build():
+    nb = _jit()
+    prange = nb.prange
+
+    @nb.njit(cache=True, parallel=True, nogil=True, fastmath=False, error_model="numpy")
+    def block(k0, k1, n_steps,
+              ad, b_new, b_old, b_tq, c, dm, gain, lim, coul, stic, nstd, res, iv,
+              has_fraction, fmask, has_friction, noisy, noise, ref, load, has_load,
+              x, stuck, ubuf, tripped, fault,
+              kind, cm1, cm2, cw, cvec, cgy, cols, cf, ci, cs,
+              keep, tr_u, tr_tau, tr_f, tr_sat, tr_y, tr_yt, keep_x, tr_x,
+              do_metrics, mi, dt, acc, yring):
+        n = x.shape[0]
+        nx = x.shape[1]
+        ny = c.shape[1]
+        blen = ubuf.shape[1]
+        nc = cm1.shape[0]
+        shared_ref = ref.shape[0] == 1
+        # metrics layout (mi): window start, half start, period P, first deviation edge, window width w,
+        # number of windows, lvdt index
+        kw0, kh0, per, e0, ww, nwin, il = mi[0], mi[1], mi[2], mi[3], mi[4], mi[5], mi[6]
+        for i in prange(n):
+            xi = np.empty(nx)
+            xf = np.empty(nx)
+            ym = np.empty(ny)
+            yt = np.empty(ny)
+            for j in range(nx):
+                xi[j] = x[i, j]
+            st = stuck[i]
+            trip = tripped[i]
+            g = b_tq[i, iv]
+            mi_ = dm[i]
+            for k in range(k0, k1):
+                if keep_x:
+                    for j in range(nx):
+                        tr_x[i, k, j] = xi[j]
+                for o in range(ny):
+                    s = 0.0
+                    for j in range(nx):
+                        s += c[i, o, j] * xi[j]
+                    yt[o] = s
+                    if noisy:
+                        v = s + nstd[i, o] * noise[i, k - k0, o]
+                    else:
+                        v = s
+                    q = res[i, o]
+                    if q > 0:
+                        v = np.round(v / q) * q
+                    ym[o] = v
+                rk = ref[0, k] if shared_ref else ref[i, k]
+
+                # --- the controller: u[k] from (r[k], y[k]) -----------------------------------------
+                u = 0.0
+                if kind == _LQG or kind == _KF:
+                    kdc, clim, cgain, rate = cf[0], cf[1], cf[2], cf[3]
+                    mode, m = ci[0], ci[1]
+                    r_off = nc + ci[2]  # r_f after x_hat and the buffer
+                    if math.isfinite(rate):
+                        d_r = rk - cs[i, r_off]
+                        if d_r > rate:
+                            d_r = rate
+                        elif d_r < -rate:
+                            d_r = -rate
+                        rf = cs[i, r_off] + d_r
+                    else:
+                        rf = rk
+                    cs[i, r_off] = rf
+                    lb = ci[2]  # buffer length: max(m, 1) (LQG) or m + 1 (KF)
+                    if kind == _KF:
+                        # x_prior = Φ x̂ + Γ u[k−1−m]; x̂ = x_prior + L (y_lvdt − c x_prior)
+                        old = cs[i, nc + (k % lb)]
+                        xp = np.empty(nc)
+                        for a in range(nc):
+                            s = 0.0
+                            for b in range(nc):
+                                s += cm2[a, b] * cs[i, b]
+                            xp[a] = s + old * cvec[1, a]
+                        s = 0.0
+                        for a in range(nc):
+                            s += xp[a] * cvec[2, a]
+                        innov = ym[0] - s
+                        for a in range(nc):
+                            cs[i, a] = xp[a] + innov * cvec[3, a]
+                        # prediction Φᵐ x̂ + Σ w_j u[k−m+j]
+                        fb = 0.0
+                        for a in range(nc):
+                            s = 0.0
+                            for b in range(nc):
+                                s += cm1[a, b] * cs[i, b]
+                            for jj in range(m):
+                                s += cw[a, jj] * cs[i, nc + ((k + 1 + jj) % lb)]
+                            fb += cvec[0, a] * s
+                        tau = -fb + kdc * rf
+                        if tau > clim:
+                            tau = clim
+                        elif tau < -clim:
+                            tau = -clim
+                        cs[i, nc + (k % lb)] = tau
+                    else:
+                        fb = 0.0
+                        predict = mode == 2 and m > 0
+                        for a in range(nc):
+                            if predict:
+                                s = 0.0
+                                for b in range(nc):
+                                    s += cm1[a, b] * cs[i, b]
+                                for jj in range(m):
+                                    s += cw[a, jj] * cs[i, nc + ((k + jj) % lb)]
+                            else:
+                                s = cs[i, a]
+                            fb += cvec[0, a] * s
+                        tau = -fb + kdc * rf
+                        if tau > clim:
+                            tau = clim
+                        elif tau < -clim:
+                            tau = -clim
+                        if mode == 0 or m == 0:
+                            acting = tau
+                        else:
+                            acting = cs[i, nc + (k % lb)]
+                        xn = np.empty(nc)
+                        for a in range(nc):
+                            s = 0.0
+                            for b in range(nc):
+                                s += cm2[a, b] * cs[i, b]
+                            s += acting * cvec[1, a]
+                            for jj in range(cols.shape[0]):
+                                s += cgy[a, jj] * ym[cols[jj]]
+                            xn[a] = s
+                        for a in range(nc):
+                            cs[i, a] = xn[a]
+                        if m > 0:
+                            cs[i, nc + (k % lb)] = tau
+                    u = tau / cgain
+                elif kind == _PID:
+                    kp, ki, kd_, bw, cw_, pad, pbd, tt, ulim = cf[0], cf[1], cf[2], cf[3], cf[4], cf[5], cf[6], cf[7], cf[8]
+                    y0 = ym[ci[0]]
+                    e = rk - y0
+                    ed = cw_ * rk - y0
+                    if cs[i, 3] == 0.0:  # first sample: no derivative kick from the initial condition
+                        cs[i, 2] = ed
+                        cs[i, 3] = 1.0
+                    dd = pad * cs[i, 1] + pbd * (ed - cs[i, 2])
+                    cs[i, 1] = dd
+                    cs[i, 2] = ed
+                    v = kp * (bw * rk - y0) + cs[i, 0] + dd
+                    uu = v
+                    if uu > ulim:
+                        uu = ulim
+                    elif uu < -ulim:
+                        uu = -ulim
+                    cs[i, 0] = cs[i, 0] + cf[9] * (ki * e + (uu - v) / tt)
+                    u = uu
+
+                # --- the drive: trip on a non-finite command, delay, saturate ---------------------------
+                if not trip and not math.isfinite(u):
+                    fault[i] = k
+                    trip = True
+                if trip:
+                    u = 0.0
+                ubuf[i, k % blen] = u
+                gi, li = gain[i], lim[i]
+                raw = gi * ubuf[i, (k - mi_) % blen]
+                tn = raw
+                if tn > li:
+                    tn = li
+                elif tn < -li:
+                    tn = -li
+                sat = tn != raw
+                for a in range(nx):
+                    s = 0.0
+                    for b in range(nx):
+                        s += ad[i, a, b] * xi[b]
+                    xf[a] = s + b_new[i, a] * tn
+                tau_out = tn
+                if has_fraction:
+                    raw_o = gi * ubuf[i, (k - mi_ - 1) % blen]
+                    to = raw_o
+                    if to > li:
+                        to = li
+                    elif to < -li:
+                        to = -li
+                    for a in range(nx):
+                        xf[a] += b_old[i, a] * to
+                    sat = sat or (to != raw_o)
+                    if fmask[i]:
+                        tau_out = to
+                if has_load:
+                    lk = load[0, k] if load.shape[0] == 1 else load[i, k]
+                    for a in range(nx):
+                        xf[a] += b_tq[i, a] * lk
+                fr = 0.0
+                if has_friction:
+                    fst = xf[iv] / g
+                    limit = stic[i] if st else coul[i]
+                    st = abs(fst) <= limit
+                    if st:
+                        fr = fst
+                    else:
+                        fr = coul[i] * np.sign(fst)
+                    for a in range(nx):
+                        xf[a] -= b_tq[i, a] * fr
+                    if st:
+                        xf[iv] = 0.0
+                for a in range(nx):
+                    xi[a] = xf[a]
+
+                if keep:
+                    tr_u[i, k] = u
+                    tr_tau[i, k] = tau_out
+                    tr_f[i, k] = fr
+                    tr_sat[i, k] = sat
+                    for o in range(ny):
+                        tr_y[i, k, o] = ym[o]
+                        tr_yt[i, k, o] = yt[o]
+                if do_metrics:
+                    yl = yt[il]
+                    a_t = abs(tau_out)
+                    if not (math.isfinite(tau_out)):
+                        acc[i, _A_FINITE] = 0.0
+                    for o in range(ny):
+                        if not math.isfinite(yt[o]):
+                            acc[i, _A_FINITE] = 0.0
+                    pk = acc[i, _A_PEAK_TAU]
+                    if a_t > pk or a_t != a_t:
+                        if pk == pk:  # NaN sticks, as in np.max
+                            acc[i, _A_PEAK_TAU] = a_t
+                    a_y = abs(yl)
+                    pk = acc[i, _A_PEAK_Y]
+                    if (a_y > pk or a_y != a_y) and pk == pk:
+                        acc[i, _A_PEAK_Y] = a_y
+                    if k >= kw0:
+                        e_ = yl - rk
+                        acc[i, _A_E2] += e_ * e_
+                        acc[i, _A_Y2] += yl * yl
+                        acc[i, _A_R2] += rk * rk
+                        if sat:
+                            acc[i, _A_SAT_W] += 1.0
+                        if k > kw0:
+                            dr = (tau_out - acc[i, _A_PREV_TAU]) / dt
+                            acc[i, _A_RATE2] += dr * dr
+                    acc[i, _A_PREV_TAU] = tau_out
+                    if k >= kh0:
+                        pk = acc[i, _A_MAX_Y_HALF]
+                        if (a_y > pk or a_y != a_y) and pk == pk:
+                            acc[i, _A_MAX_Y_HALF] = a_y
+                        if sat:
+                            acc[i, _A_SAT_HALF] += 1.0
+                    if nwin > 0 and k >= e0:
+                        wi = (k - e0) // ww
+                        if wi < nwin:
+                            if per > 0:
+                                d_ = yl - yring[i, k % per]
+                            else:
+                                d_ = yl
+                            acc[i, _A_DEV + wi] += d_ * d_
+                    if per > 0:
+                        yring[i, k % per] = yl
+            for j in range(nx):
+                x[i, j] = xi[j]
+            stuck[i] = st
+            tripped[i] = trip
+
+    return block
+
+
+# --- controllers as the kernel sees them -------------------------------------------------------
+
+@dataclass(frozen=True)
+class _Spec:
+    """A controller as arrays: matrices ``cm1``, ``cm2`` (nc, nc), prediction weights ``cw``
+    (nc, m), vectors ``cvec`` (4, nc), output gains ``cgy`` (nc, ncols) and their columns
+    ``cols``, scalars ``cf`` and integers ``ci``; ``width`` floats of state per scenario."""
+
+    kind: int
+    cm1: np.ndarray
+    cm2: np.ndarray
+    cw: np.ndarray
+    cvec: np.ndarray
+    cgy: np.ndarray
+    cols: np.ndarray
+    cf: np.ndarray
+    ci: np.ndarray
+    width: int
+
+
+def _f(a) -> np.ndarray:
+    return np.ascontiguousarray(np.atleast_2d(np.asarray(a, dtype=float)))
+
+
+def _cf(*v) -> np.ndarray:
+    out = np.zeros(10)
+    out[:len(v)] = v
+    return out
+
+
+def _spec(ctrl, ny: int) -> _Spec | str:
+    """The kernel's arrays for ``ctrl``, or why it cannot run it."""
+    from .control.lqg import LqgController
+    from .control.lqg_kf import KalmanLqgController
+    from .control.pid import PidController
+
+    t = type(ctrl)
+    if t is LqgController:
+        nc = ctrl.design.a.shape[0]
+        m = ctrl.m
+        lb = max(m, 1)
+        cols = np.asarray(ctrl.cols, dtype=np.int64)
+        if cols.size and (cols.min() < 0 or cols.max() >= ny):
+            return f"LqgController reads output columns {list(cols)} of a plant with {ny} outputs"
+        cvec = np.zeros((4, nc))
+        cvec[0] = ctrl.design.K[0]
+        cvec[1] = ctrl.gam_u[:, 0]
+        return _Spec(kind=_LQG, cm1=_f(ctrl.phi_m), cm2=_f(ctrl.phi_e),
+                     cw=_f(ctrl.pred_w if m else np.zeros((nc, 1))), cvec=cvec, cgy=_f(ctrl.gam_y), cols=cols,
+                     cf=_cf(ctrl.design.Kdc, ctrl.limit, ctrl.gain, ctrl.rate),
+                     ci=np.array([_MODES[ctrl.mode], m, lb], dtype=np.int64), width=nc + lb + 1)
+    if t is KalmanLqgController:
+        kd = ctrl.kd
+        nc = kd.phi.shape[0]
+        m = ctrl.m
+        cvec = np.zeros((4, nc))
+        cvec[0] = ctrl.K[0]
+        cvec[1] = kd.gam[:, 0]
+        cvec[2] = kd.c[0]
+        cvec[3] = kd.L[:, 0]
+        return _Spec(kind=_KF, cm1=_f(ctrl.phi_m), cm2=_f(kd.phi), cw=_f(ctrl.pred_w if m else np.zeros((nc, 1))),
+                     cvec=cvec, cgy=np.zeros((nc, 1)), cols=np.zeros(0, dtype=np.int64),
+                     cf=_cf(ctrl.Kdc, ctrl.limit, ctrl.gain, ctrl.rate),
+                     ci=np.array([0, m, m + 1], dtype=np.int64), width=nc + m + 2)
+    if t is PidController:
+        g = ctrl.g
+        if not 0 <= ctrl.col < ny:
+            return f"PidController reads output column {ctrl.col} of a plant with {ny} outputs"
+        return _Spec(kind=_PID, cm1=np.zeros((1, 1)), cm2=np.zeros((1, 1)), cw=np.zeros((1, 1)), cvec=np.zeros((4, 1)),
+                     cgy=np.zeros((1, 1)), cols=np.zeros(0, dtype=np.int64),
+                     cf=_cf(g.kp, g.ki, g.kd, g.b, g.c, ctrl.ad, ctrl.bd, ctrl.tt, ctrl.u_limit, ctrl.dt_s),
+                     ci=np.array([ctrl.col], dtype=np.int64), width=4)
+    return (f"the kernel runs LqgController, KalmanLqgController (lqg_kf) and PidController, "
+            f"not {t.__module__}.{t.__qualname__}")
+
+
+def unsupported_reason(controller, *, n_outputs: int = 2) -> str | None:
+    """None if the kernel runs ``controller`` (on a plant with ``n_outputs``), else why not."""
+    s = _spec(controller, n_outputs)
+    return s if isinstance(s, str) else None
+
+
+def supported(controller, *, n_outputs: int = 2) -> bool:
+    """Whether the kernel runs ``controller`` (its exact type; see the module docstring)."""
+    return unsupported_reason(controller, n_outputs=n_outputs) is None
+
+
+def available() -> bool:
+    """numba imports (it is a dependency; False only on a broken install)."""
+    try:
+        _jit()
+    except ImportError:
+        return False
+    return True
+
+
+# --- the driver ---------------------------------------------------------------------------------
+
+@dataclass(frozen=True)
+class KernelMetrics:
+    """Per-scenario arrays (N,) of a run reduced in the loop: the fields of
+    :class:`workbench.control.robustness.TrackingMetrics` (``stable`` is ``loop_stable``),
+    ``peak_lvdt_m`` (largest |true LVDT| over the run) and ``fault_step`` (as in SimResult)."""
+
+    rms_error_m: np.ndarray
+    amplitude_ratio: np.ndarray
+    peak_torque_nm: np.ndarray
+    torque_rate_rms_nm_per_s: np.ndarray
+    saturated_fraction: np.ndarray
+    stable: np.ndarray
+    peak_lvdt_m: np.ndarray
+    fault_step: np.ndarray
+
+
+_D1 = np.zeros(1)
+_D2 = np.zeros((1, 1))
+_D3 = np.zeros((1, 1, 1))
+_B2 = np.zeros((1, 1), dtype=bool)
+
+
+def _threads(threads: int | None):
+    import contextlib
+
+    nb = _jit()
+
+    @contextlib.contextmanager
+    def ctx():
+        if threads is None:
+            yield
+            return
+        old = nb.get_num_threads()
+        nb.set_num_threads(max(1, min(int(threads), nb.config.NUMBA_NUM_THREADS)))
+        try:
+            yield
+        finally:
+            nb.set_num_threads(old)
+
+    return ctx()
+
+
+def _run(plant: DiscretePlant, controller, reference, *, load_torque_nm, x0, seed, scenario_ids, keep: bool,
+         keep_states: bool, metrics: dict | None, threads: int | None, progress):
+    n, nx, ny = plant.n_scenarios, plant.n_states, plant.n_outputs
+    spec = _spec(controller, ny)
+    if isinstance(spec, str):
+        raise ValueError(spec)
+    ref = np.asarray(reference, dtype=float)
+    ref2 = ref[None] if ref.ndim == 1 else ref
+    n_steps = ref2.shape[-1]
+    if n_steps < 1:
+        raise ValueError("reference has no samples")
+    if ref2.shape[0] not in (1, n) or ref2.ndim != 2:
+        raise ValueError(f"reference must have shape (T,) or ({n}, T), got {ref.shape}")
+    shared = ref2.shape[0] == 1 or bool(np.all(ref2 == ref2[:1]))
+    ref_k = np.ascontiguousarray(ref2[:1] if shared else ref2)
+    has_load = load_torque_nm is not None
+    if has_load:
+        load = np.asarray(load_torque_nm, dtype=float)
+        load = np.ascontiguousarray(np.broadcast_to(load[None] if load.ndim == 1 else load,
+                                                    (load.shape[0] if load.ndim == 2 else 1, n_steps)))
+        if load.shape[0] not in (1, n):
+            raise ValueError(f"load_torque_nm must have shape (T,) or ({n}, T)")
+    else:
+        load = _D2
+    x = np.zeros((n, nx)) if x0 is None else np.ascontiguousarray(np.broadcast_to(np.asarray(x0, dtype=float), (n, nx)))
+    ids = np.arange(n) if scenario_ids is None else np.asarray(scenario_ids, dtype=int)
+    if ids.shape != (n,):
+        raise ValueError(f"scenario_ids must have shape ({n},)")
+    iv = plant.velocity_index
+    stuck = np.ascontiguousarray(x[:, iv] == 0.0)
+    m = np.asarray(plant.delay_samples, dtype=np.int64)
+    ubuf = np.zeros((n, int(m.max()) + 2))
+    tripped = np.zeros(n, dtype=bool)
+    fault = np.full(n, -1, dtype=np.int64)
+    cs = np.zeros((n, spec.width))
+    noisy = bool(np.any(plant.noise_std > 0))
+    c = lambda a: np.ascontiguousarray(a, dtype=float)  # noqa: E731
+
+    if keep:
+        tr = dict(u=np.empty((n, n_steps)), tau=np.empty((n, n_steps)), f=np.zeros((n, n_steps)),
+                  sat=np.zeros((n, n_steps), dtype=bool), y=np.empty((n, n_steps, ny)), yt=np.empty((n, n_steps, ny)))
+        tr_x = np.empty((n, n_steps, nx)) if keep_states else _D3
+    else:
+        tr = dict(u=_D2, tau=_D2, f=_D2, sat=_B2, y=_D3, yt=_D3)
+        tr_x = _D3
+    if metrics is not None:
+        mi = np.array([metrics["window_start"], metrics["half_start"], metrics["period"], metrics["dev_start"],
+                       metrics["dev_width"], metrics["windows"], metrics["lvdt_index"]], dtype=np.int64)
+        acc = np.zeros((n, _A_DEV + max(int(metrics["windows"]), 1)))
+        acc[:, _A_FINITE] = 1.0
+        yring = np.zeros((n, max(int(metrics["period"]), 1)))
+        dt_m = float(metrics["dt_s"])
+    else:
+        mi, acc, yring, dt_m = np.zeros(7, dtype=np.int64), _D2, _D2, 1.0
+
+    fn = _compiled()
+    noise_iter = _noise_source(seed, ids, ny, NOISE_BLOCK) if noisy else None
+    args_plant = (c(plant.ad), c(plant.b_new), c(plant.b_old), c(plant.b_torque), c(plant.c), m,
+                  c(plant.torque_per_amp_nm), c(plant.torque_limit_nm), c(plant.coulomb_nm), c(plant.stiction_nm),
+                  c(plant.noise_std), c(plant.resolution), int(iv), bool(np.any(plant.delay_fraction > 0)),
+                  np.ascontiguousarray(plant.delay_fraction > 0), bool(np.any(plant.stiction_nm > 0)), noisy)
+    with _threads(threads):
+        for k0 in range(0, n_steps, NOISE_BLOCK):
+            k1 = min(k0 + NOISE_BLOCK, n_steps)
+            noise = next(noise_iter) if noisy else _D3
+            fn(k0, k1, n_steps, *args_plant, noise, ref_k, load, has_load,
+               x, stuck, ubuf, tripped, fault,
+               spec.kind, spec.cm1, spec.cm2, spec.cw, spec.cvec, spec.cgy, spec.cols, spec.cf, spec.ci, cs,
+               keep, tr["u"], tr["tau"], tr["f"], tr["sat"], tr["y"], tr["yt"], keep_states, tr_x,
+               metrics is not None, mi, dt_m, acc, yring)
+            if progress is not None:
+                progress(n * (k1 - k0))
+    return ref2, n_steps, tr, tr_x, fault, acc
+
+
+def simulate_compiled(plant: DiscretePlant, controller, reference, *, load_torque_nm=None, x0=None, seed: int = 0,
+                      scenario_ids=None, keep_states: bool = False, threads: int | None = None,
+                      progress=None) -> SimResult:
+    """:func:`workbench.sim.simulate` in the compiled loop (same arguments, same result to rounding).
+
+    ``controller`` must be one the kernel runs (:func:`supported`; a ``ValueError`` otherwise);
+    it is read, not stepped: its own state is left as it was. ``threads``: numba threads over
+    scenarios (default numba's, all cores); ``progress``: called with the scenario-steps of
+    each finished block.
+    """
+    ref2, n_steps, tr, tr_x, fault, _ = _run(plant, controller, reference, load_torque_nm=load_torque_nm, x0=x0,
+                                             seed=seed, scenario_ids=scenario_ids, keep=True, keep_states=keep_states,
+                                             metrics=None, threads=threads, progress=progress)
+    n = plant.n_scenarios
+    return SimResult(t=np.arange(n_steps) * plant.dt_s, r=np.array(np.broadcast_to(ref2, (n, n_steps))), u=tr["u"],
+                     torque_nm=tr["tau"], friction_nm=tr["f"], y=tr["y"], y_true=tr["yt"],
+                     x=tr_x if keep_states else None, saturated=tr["sat"], fault_step=fault,
+                     output_names=plant.output_names)
+
+
+def _stable_defaults() -> dict:
+    import inspect
+
+    from .control.robustness import loop_stable
+
+    return {k: p.default for k, p in inspect.signature(loop_stable).parameters.items() if k != "res"}
+
+
+def sweep_metrics(plant: DiscretePlant, controller, reference, *, window_s: float = 1.0, seed: int = 0,
+                  scenario_ids=None, threads: int | None = None, progress=None,
+                  lvdt_output: str = "lvdt") -> KernelMetrics:
+    """The run reduced to :func:`workbench.control.robustness.tracking_metrics` in the loop, no traces.
+
+    Same numbers as ``tracking_metrics(simulate(...), window_s=window_s, dt_s=plant.dt_s)`` (and
+    ``loop_stable`` with its defaults) to rounding. The reference must be shared by all
+    scenarios (a (T,) array), as in the sweeps and border searches.
+    """
+    from .control.robustness import reference_period
+
+    ref = np.asarray(reference, dtype=float)
+    if ref.ndim != 1:
+        raise ValueError("sweep_metrics needs one reference shared by all scenarios, shape (T,)")
+    t_len = ref.shape[0]
+    if t_len < 1:
+        raise ValueError("reference has no samples")
+    if lvdt_output not in plant.output_names:
+        raise ValueError(f"no output {lvdt_output!r}; outputs are {', '.join(plant.output_names)}")
+    sd = _stable_defaults()
+    windows = int(sd["windows"])
+    nw = min(max(int(round(window_s / plant.dt_s)), 4), t_len)
+    start = t_len // 2
+    p = reference_period(ref)
+    w = (t_len - max(t_len // 2, p)) // windows
+    dev_ok = w >= 4
+    spec = dict(window_start=t_len - nw, half_start=start, period=p, dev_start=t_len - w * windows if dev_ok else 0,
+                dev_width=max(w, 1), windows=windows if dev_ok else 0, lvdt_index=plant.output_names.index(lvdt_output),
+                dt_s=plant.dt_s)
+    _, _, _, _, fault, acc = _run(plant, controller, ref, load_torque_nm=None, x0=None, seed=seed,
+                                  scenario_ids=scenario_ids, keep=False, keep_states=False, metrics=spec,
+                                  threads=threads, progress=progress)
+    n = plant.n_scenarios
+    with np.errstate(invalid="ignore", over="ignore", divide="ignore"):
+        amp = float(np.max(np.abs(ref)))
+        r_rms = float(np.sqrt(np.mean(ref[start:] ** 2)))
+        finite = acc[:, _A_FINITE] > 0
+        blown = (amp > 0) & ~(acc[:, _A_MAX_Y_HALF] <= sd["blowup"] * amp)
+        at_limit = acc[:, _A_SAT_HALF] / (t_len - start) > sd["pinned"]
+        if dev_ok:
+            rms = np.sqrt(acc[:, _A_DEV:_A_DEV + windows] / w)
+            grows = (np.all(rms[:, 1:] > rms[:, :-1], axis=1) & (rms[:, -1] > sd["growth"] * rms[:, 0])
+                     & (rms[:, -1] > sd["visible"] * r_rms))
+        else:
+            grows = np.zeros(n, dtype=bool)
+        stable = finite & ~blown & ~at_limit & ~grows
+        r_w = np.sqrt(acc[:, _A_R2] / nw)
+        return KernelMetrics(
+            rms_error_m=np.sqrt(acc[:, _A_E2] / nw),
+            amplitude_ratio=np.sqrt(acc[:, _A_Y2] / nw) / np.maximum(r_w, 1e-300),
+            peak_torque_nm=acc[:, _A_PEAK_TAU].copy(),
+            torque_rate_rms_nm_per_s=np.sqrt(acc[:, _A_RATE2] / (nw - 1)) if nw > 1 else np.full(n, np.nan),
+            saturated_fraction=acc[:, _A_SAT_W] / nw,
+            stable=stable, peak_lvdt_m=acc[:, _A_PEAK_Y].copy(), fault_step=fault)
