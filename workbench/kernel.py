@@ -103,6 +103,15 @@ def _build():
             trip = tripped[i]
             g = b_tq[i, iv]
             mi_ = dm[i]
+            xp = np.empty(max(nc, 1))
+            xn = np.empty(max(nc, 1))
+            # ring positions, advanced by one per sample (an integer % per access costs more than the step's flops)
+            lb = ci[2] if (kind == _LQG or kind == _KF) else 1
+            h = k0 % lb                         # k % lb: the controller's oldest command
+            wpos = k0 % blen                    # k % blen: where u[k] goes
+            rpos = (k0 - mi_) % blen            # u[k − m]
+            opos = (k0 - mi_ - 1) % blen        # u[k − m − 1]
+            ypos = k0 % per if per > 0 else 0   # y[k − P]
             for k in range(k0, k1):
                 if keep_x:
                     for j in range(nx):
@@ -138,11 +147,9 @@ def _build():
                     else:
                         rf = rk
                     cs[i, r_off] = rf
-                    lb = ci[2]  # buffer length: max(m, 1) (LQG) or m + 1 (KF)
                     if kind == _KF:
                         # x_prior = Φ x̂ + Γ u[k−1−m]; x̂ = x_prior + L (y_lvdt − c x_prior)
-                        old = cs[i, nc + (k % lb)]
-                        xp = np.empty(nc)
+                        old = cs[i, nc + h]
                         for a in range(nc):
                             s = 0.0
                             for b in range(nc):
@@ -160,15 +167,19 @@ def _build():
                             s = 0.0
                             for b in range(nc):
                                 s += cm1[a, b] * cs[i, b]
+                            pj = h + 1
                             for jj in range(m):
-                                s += cw[a, jj] * cs[i, nc + ((k + 1 + jj) % lb)]
+                                if pj == lb:
+                                    pj = 0
+                                s += cw[a, jj] * cs[i, nc + pj]
+                                pj += 1
                             fb += cvec[0, a] * s
                         tau = -fb + kdc * rf
                         if tau > clim:
                             tau = clim
                         elif tau < -clim:
                             tau = -clim
-                        cs[i, nc + (k % lb)] = tau
+                        cs[i, nc + h] = tau
                     else:
                         fb = 0.0
                         predict = mode == 2 and m > 0
@@ -177,8 +188,12 @@ def _build():
                                 s = 0.0
                                 for b in range(nc):
                                     s += cm1[a, b] * cs[i, b]
+                                pj = h
                                 for jj in range(m):
-                                    s += cw[a, jj] * cs[i, nc + ((k + jj) % lb)]
+                                    s += cw[a, jj] * cs[i, nc + pj]
+                                    pj += 1
+                                    if pj == lb:
+                                        pj = 0
                             else:
                                 s = cs[i, a]
                             fb += cvec[0, a] * s
@@ -190,8 +205,7 @@ def _build():
                         if mode == 0 or m == 0:
                             acting = tau
                         else:
-                            acting = cs[i, nc + (k % lb)]
-                        xn = np.empty(nc)
+                            acting = cs[i, nc + h]
                         for a in range(nc):
                             s = 0.0
                             for b in range(nc):
@@ -203,7 +217,7 @@ def _build():
                         for a in range(nc):
                             cs[i, a] = xn[a]
                         if m > 0:
-                            cs[i, nc + (k % lb)] = tau
+                            cs[i, nc + h] = tau
                     u = tau / cgain
                 elif kind == _PID:
                     kp, ki, kd_, bw, cw_, pad, pbd, tt, ulim = cf[0], cf[1], cf[2], cf[3], cf[4], cf[5], cf[6], cf[7], cf[8]
@@ -231,9 +245,9 @@ def _build():
                     trip = True
                 if trip:
                     u = 0.0
-                ubuf[i, k % blen] = u
+                ubuf[i, wpos] = u
                 gi, li = gain[i], lim[i]
-                raw = gi * ubuf[i, (k - mi_) % blen]
+                raw = gi * ubuf[i, rpos]
                 tn = raw
                 if tn > li:
                     tn = li
@@ -247,7 +261,7 @@ def _build():
                     xf[a] = s + b_new[i, a] * tn
                 tau_out = tn
                 if has_fraction:
-                    raw_o = gi * ubuf[i, (k - mi_ - 1) % blen]
+                    raw_o = gi * ubuf[i, opos]
                     to = raw_o
                     if to > li:
                         to = li
@@ -323,12 +337,27 @@ def _build():
                         wi = (k - e0) // ww
                         if wi < nwin:
                             if per > 0:
-                                d_ = yl - yring[i, k % per]
+                                d_ = yl - yring[i, ypos]
                             else:
                                 d_ = yl
                             acc[i, _A_DEV + wi] += d_ * d_
                     if per > 0:
-                        yring[i, k % per] = yl
+                        yring[i, ypos] = yl
+                        ypos += 1
+                        if ypos == per:
+                            ypos = 0
+                h += 1
+                if h == lb:
+                    h = 0
+                wpos += 1
+                if wpos == blen:
+                    wpos = 0
+                rpos += 1
+                if rpos == blen:
+                    rpos = 0
+                opos += 1
+                if opos == blen:
+                    opos = 0
             for j in range(nx):
                 x[i, j] = xi[j]
             stuck[i] = st
