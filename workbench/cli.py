@@ -394,9 +394,11 @@ def _sweep(args) -> int:
     space = load_space(args.scenario_file) if args.scenario_file is not None else ScenarioSpace()
     res = run_sweep(space, n_scenarios=args.scenarios, duration_s=args.duration, controller=args.controller,
                     seed=args.seed, executor=args.executor, scheduler=args.scheduler, workers=args.workers,
-                    chunk_scenarios=args.chunk, window_s=args.window, progress=not args.quiet and sys.stderr.isatty())
+                    chunk_scenarios=args.chunk, window_s=args.window, progress=not args.quiet and sys.stderr.isatty(),
+                    engine=args.engine)
     given = [("--scheduler", args.scheduler), ("--workers", args.workers), ("--chunk", args.chunk),
-             ("--scenario-file", args.scenario_file), ("--window", None if args.window is None else f"{args.window:g}")]
+             ("--scenario-file", args.scenario_file), ("--window", None if args.window is None else f"{args.window:g}"),
+             ("--engine", args.engine)]
     command = (f"workbench sweep --scenarios {args.scenarios} --duration {args.duration:g} --controller {args.controller} "
                f"--seed {args.seed} --executor {args.executor}"
                + "".join(f" {flag} {value}" for flag, value in given if value is not None) + f" --out {args.out}")
@@ -591,6 +593,9 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--window", type=_positive, default=None, metavar="S",
                    help="the tracking metrics judge the last S seconds, at most the duration (default 1, or the "
                         "whole run if shorter)")
+    s.add_argument("--engine", choices=["kernel", "numpy"], default=None,
+                   help="kernel: the compiled loop (an error if it does not run the controller); numpy: the "
+                        "reference path (default: the kernel when it runs the controller, else numpy, said in the summary)")
     s.add_argument("--out", type=Path, default=Path("sweep.csv"), metavar="PATH.csv",
                    help="rows as CSV, settings and summary beside it as PATH.json (default sweep.csv)")
     s.add_argument("--force", action="store_true", help="overwrite an existing output")

@@ -43,7 +43,8 @@ import numpy as np
 
 from .sim import DiscretePlant, SimResult, _noise_source
 
-__all__ = ["supported", "unsupported_reason", "simulate_compiled", "sweep_metrics", "KernelMetrics", "NOISE_BLOCK"]
+__all__ = ["supported", "unsupported_reason", "available", "simulate_compiled", "sweep_metrics", "KernelMetrics",
+           "warm_up", "NOISE_BLOCK"]
 
 #: Samples per noise block: must be the numpy path's (``simulate``'s ``chunk``) so the streams align.
 NOISE_BLOCK = 1024
@@ -663,3 +664,13 @@ def sweep_metrics(plant: DiscretePlant, controller, reference, *, window_s: floa
             torque_rate_rms_nm_per_s=np.sqrt(acc[:, _A_RATE2] / (nw - 1)) if nw > 1 else np.full(n, np.nan),
             saturated_fraction=acc[:, _A_SAT_W] / nw,
             stable=stable, peak_lvdt_m=acc[:, _A_PEAK_Y].copy(), fault_step=fault)
+
+
+def warm_up() -> None:
+    """Compile the kernel (or load it from numba's cache) with a two-sample run."""
+    from .control.pid import PidController, PidGains
+    from .sim import discrete_plant
+
+    plant = discrete_plant(np.array([[0.0, 1.0], [0.0, -1.0]]), np.array([0.0, 1.0]), np.eye(2), dt_s=1e-3,
+                           coulomb_nm=0.1, noise_std=1e-3, resolution=1e-4)
+    simulate_compiled(plant, PidController(PidGains(kp=1.0, ki=0.0, kd=0.0), dt_s=1e-3), np.zeros(2))

@@ -358,6 +358,8 @@ class _Chunk:
     n_steps: int
     seed: int
     window_s: float
+    engine: str = "numpy"
+    threads: int | None = None
 
 
 class _Progress:
@@ -389,6 +391,8 @@ def _run_chunk(chunk: _Chunk, bar=None) -> dict[str, np.ndarray]:
     # a private copy: chunks may run side by side in threads (dask with processes=False)
     ctrl: Controller = (copy.deepcopy(chunk.controller) if chunk.controller is not None
                         else make_controller(chunk.controller_name, base=chunk.base))
+    if chunk.engine == "kernel":
+        return _run_chunk_kernel(chunk, ctrl, bar)
     if bar is not None:
         ctrl = _Progress(ctrl, bar)
     ref = sine_reference(duration_s=chunk.n_steps * DT_S, dt_s=DT_S)
@@ -402,6 +406,42 @@ def _run_chunk(chunk: _Chunk, bar=None) -> dict[str, np.ndarray]:
     if bar is not None:
         bar.update(chunk.ids.size * chunk.n_steps - (ctrl.k // ctrl.every) * ctrl.every * ctrl.n)
     return out
+
+
+def _run_chunk_kernel(chunk: _Chunk, ctrl: Controller, bar) -> dict[str, np.ndarray]:
+    """The chunk on the compiled loop (:mod:`workbench.kernel`): the metrics come out of the loop, no traces."""
+    from . import kernel
+
+    ref = sine_reference(duration_s=chunk.n_steps * DT_S, dt_s=DT_S)
+    m = kernel.sweep_metrics(knee_plant(list(chunk.params), dt_s=DT_S), ctrl, ref, window_s=chunk.window_s,
+                             seed=chunk.seed, scenario_ids=chunk.ids, threads=chunk.threads,
+                             progress=None if bar is None else bar.update)
+    out = {name: getattr(m, name) for name in _METRICS}
+    out["peak_lvdt_m"] = m.peak_lvdt_m
+    fault = m.fault_step >= 0
+    out["controller_fault"] = fault
+    out["stable"] = m.stable & ~fault
+    return out
+
+
+#: ``engine`` of :func:`run_scenarios`: the compiled loop or the numpy reference path.
+ENGINES = ("kernel", "numpy")
+
+
+def _choose_engine(engine: str | None, ctrl: Controller, controller: str) -> tuple[str, str]:
+    """(engine, note): the kernel when it runs the controller, unless told otherwise; never a silent switch."""
+    from . import kernel
+
+    if engine is not None and engine not in ENGINES:
+        raise WorkbenchError(f"unknown engine '{engine}' (available: {', '.join(ENGINES)})")
+    if engine == "numpy":
+        return "numpy", "numpy path as asked"
+    why = kernel.unsupported_reason(ctrl) if kernel.available() else "numba does not import"
+    if why is None:
+        return "kernel", "compiled kernel (workbench.kernel)"
+    if engine == "kernel":
+        raise WorkbenchError(f"the kernel cannot run controller '{controller}': {why}")
+    return "numpy", f"numpy path: {why}"
 
 
 def _run_local(chunks: list[_Chunk], bar) -> list[dict]:
@@ -591,6 +631,8 @@ class SweepResult:
     n_workers: int
     wall_time_s: float
     space: ScenarioSpace | None = None
+    engine: str = "numpy"
+    engine_note: str = ""
 
     @property
     def n_scenarios(self) -> int:
@@ -616,6 +658,7 @@ class SweepResult:
             "rms_error_m_max": float(np.nanmax(err)), "peak_torque_nm_median": q("peak_torque_nm", 50),
             "peak_torque_nm_max": float(r["peak_torque_nm"].max()), "worst_scenario": worst,
             "wall_time_s": self.wall_time_s, "scenario_steps_per_s": self.scenario_steps_per_s,
+            "engine": self.engine, "engine_note": self.engine_note,
         }
 
     def summary_lines(self) -> list[str]:
@@ -631,6 +674,7 @@ class SweepResult:
             f"max {s['rms_error_m_max'] * 1e6:.2f} µm (scenario {s['worst_scenario']}; last {self.window_s:g} s)",
             f"  peak torque  median {s['peak_torque_nm_median']:.3g} N·m, max {s['peak_torque_nm_max']:.3g} N·m (whole run)",
             f"  time         {s['wall_time_s']:.2f} s, {s['scenario_steps_per_s'] / 1e6:.2f} M scenario-steps/s",
+            f"  engine       {self.engine_note or self.engine}",
         ]
 
 
@@ -666,7 +710,8 @@ def _default_workers() -> int:
 def run_scenarios(table: pd.DataFrame, *, controller: str = "lqg", duration_s: float = 10.0, seed: int = 0,
                   executor: str = "local", scheduler: str | None = None, workers: int | None = None,
                   chunk_scenarios: int | None = None, window_s: float | None = None, base: KneeParams | None = None,
-                  progress: bool = False, space: ScenarioSpace | None = None) -> SweepResult:
+                  progress: bool = False, space: ScenarioSpace | None = None,
+                  engine: str | None = None) -> SweepResult:
     """Run the closed loop on every row of ``table`` and return the rows with their metrics.
 
     Parameters
@@ -688,6 +733,11 @@ def run_scenarios(table: pd.DataFrame, *, controller: str = "lqg", duration_s: f
         (default the retuned build).
     progress : draw a tqdm bar (scenario-steps) on stderr.
     space : the ranges the table was drawn from, kept in the result for the record.
+    engine : ``kernel`` (the compiled loop of :mod:`workbench.kernel`; an error if it does not
+        run the controller), ``numpy`` (the reference path, :func:`workbench.sim.simulate`) or
+        None (default): the kernel when it runs the controller, else the numpy path. Which one
+        ran, and why, is in the result (``engine``, ``engine_note``). The two agree to rounding
+        (``tests/test_kernel.py``).
 
     Returns
     -------
@@ -720,6 +770,7 @@ def run_scenarios(table: pd.DataFrame, *, controller: str = "lqg", duration_s: f
     if extra:
         raise WorkbenchError(f"unknown scenario column(s): {', '.join(extra)}")
     ctrl = make_controller(controller, base=base)
+    engine, engine_note = _choose_engine(engine, ctrl, controller)
     n_workers = 1 if executor == "local" else _count(workers if workers is not None else _default_workers(), "workers")
     base = retuned_build() if base is None else base
 
@@ -742,10 +793,19 @@ def run_scenarios(table: pd.DataFrame, *, controller: str = "lqg", duration_s: f
         if executor == "dask":
             client = stack.enter_context(_dask_client(scheduler, n_workers))
             n_workers = max(1, sum(client.nthreads().values()))
-        plan = chunk_plan(len(table), n_steps=n_steps, chunk_scenarios=chunk_scenarios, min_chunks=n_workers)
+        # the kernel keeps no traces: its memory per scenario is one noise block's, whatever the duration
+        from .kernel import NOISE_BLOCK, warm_up
+
+        plan = chunk_plan(len(table), n_steps=min(n_steps, NOISE_BLOCK) if engine == "kernel" else n_steps,
+                          chunk_scenarios=chunk_scenarios, min_chunks=n_workers)
         shipped = ctrl if executor != "processes" or _pickles(ctrl) else None  # dask ships with cloudpickle
+        if engine == "kernel" and executor != "local":
+            warm_up()  # compiled (or loaded) here once, so the workers find numba's cache and do not all compile
+        # local: numba's threads over the chunk's scenarios; workers: one thread each (they are the parallelism)
+        threads = None if executor == "local" else 1
         chunks = [_Chunk(ids=ids[sel], params=tuple(params[i] for i in sel), controller=shipped,
-                         controller_name=controller, base=base, n_steps=n_steps, seed=seed, window_s=window)
+                         controller_name=controller, base=base, n_steps=n_steps, seed=seed, window_s=window,
+                         engine=engine, threads=threads)
                   for sel in plan]
         bar = stack.enter_context(tqdm(total=len(table) * n_steps, unit="step", unit_scale=True, file=sys.stderr,
                                        desc=f"sweep {controller}", disable=not progress, leave=False))
@@ -768,13 +828,14 @@ def run_scenarios(table: pd.DataFrame, *, controller: str = "lqg", duration_s: f
         rows[k] = metrics[k]
     rows = rows.sort_values("scenario", kind="stable").reset_index(drop=True)
     return SweepResult(rows=rows, controller=controller, duration_s=n_steps * DT_S, window_s=window, seed=seed,
-                       executor=executor, n_chunks=len(chunks), n_workers=n_workers, wall_time_s=wall, space=space)
+                       executor=executor, n_chunks=len(chunks), n_workers=n_workers, wall_time_s=wall, space=space,
+                       engine=engine, engine_note=engine_note)
 
 
 def run_sweep(space: ScenarioSpace | None = None, *, n_scenarios: int = 1000, duration_s: float = 10.0,
               controller: str = "lqg", seed: int = 0, executor: str = "local", scheduler: str | None = None,
               workers: int | None = None, chunk_scenarios: int | None = None, window_s: float | None = None,
-              progress: bool = False) -> SweepResult:
+              progress: bool = False, engine: str | None = None) -> SweepResult:
     """Draw ``n_scenarios`` from ``space`` (default ranges) and run them (:func:`run_scenarios`).
 
     The same ``seed`` draws the same parameters and the same noise, so the rows are
@@ -785,7 +846,7 @@ def run_sweep(space: ScenarioSpace | None = None, *, n_scenarios: int = 1000, du
     table = draw_scenarios(space, n_scenarios, seed=seed)
     return run_scenarios(table, controller=controller, duration_s=duration_s, seed=seed, executor=executor,
                          scheduler=scheduler, workers=workers, chunk_scenarios=chunk_scenarios, window_s=window_s,
-                         progress=progress, space=space)
+                         progress=progress, space=space, engine=engine)
 
 
 def sidecar_path(csv_path: str | Path) -> Path:
@@ -809,6 +870,7 @@ def write_sweep(result: SweepResult, path: str | Path, *, force: bool = False, c
         "generator": "workbench", "kind": "sweep", "command": command, "controller": result.controller,
         "duration_s": result.duration_s, "window_s": result.window_s, "dt_s": DT_S, "seed": result.seed,
         "executor": result.executor, "n_workers": result.n_workers, "n_chunks": result.n_chunks,
+        "engine": result.engine, "engine_note": result.engine_note,
         "reference": "1 mm, 4 Hz sine of the LVDT", "ranges": result.space.to_dict() if result.space else None,
         "units": {"spring_stiffness_n_per_m": "N/m", "delay_s": "s", "lvdt_noise_m": "m", "coulomb_nm": "N·m",
                   "stiction_nm": "N·m", "viscous_motor_nms_per_rad": "N·m·s/rad", "rms_error_m": "m",
@@ -820,5 +882,5 @@ def write_sweep(result: SweepResult, path: str | Path, *, force: bool = False, c
     return p
 
 
-__all__ += ["sidecar_path", "check_sweep_output", "BYTES_PER_SCENARIO_STEP", "CHUNK_MEMORY_BYTES",
+__all__ += ["ENGINES", "sidecar_path", "check_sweep_output", "BYTES_PER_SCENARIO_STEP", "CHUNK_MEMORY_BYTES",
             "SINGLE_THREADED_BLAS"]
