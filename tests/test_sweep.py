@@ -192,6 +192,32 @@ def test_dask_local_cluster_gives_the_same_rows():
     pd.testing.assert_frame_equal(a, b.rows, check_exact=True)
 
 
+def test_kernel_and_numpy_engines_give_the_same_rows_to_rounding():
+    # the kernel is the default for the controllers it runs; the numpy path is the reference
+    for controller in ("lqg", "lqg_kf", "pid"):
+        k = run_sweep(controller=controller, **SMALL)
+        n = run_sweep(controller=controller, engine="numpy", **SMALL)
+        assert (k.engine, n.engine) == ("kernel", "numpy")
+        assert k.summary()["engine"] == "kernel" and "engine       compiled kernel" in k.summary_lines()[-1]
+        for col in n.rows.columns:
+            if n.rows[col].dtype.kind == "f":
+                np.testing.assert_allclose(k.rows[col], n.rows[col], rtol=1e-10, atol=0, err_msg=col)
+            else:
+                assert k.rows[col].tolist() == n.rows[col].tolist(), col
+
+
+def test_a_controller_the_kernel_does_not_run_uses_the_numpy_path_and_says_so(tmp_path):
+    res = run_sweep(controller="lqg_mit", n_scenarios=2, duration_s=0.1)
+    assert res.engine == "numpy" and "Supervisor" in res.engine_note
+    write_sweep(res, tmp_path / "rows.csv")
+    settings = json.loads((tmp_path / "rows.json").read_text())
+    assert settings["engine"] == "numpy" and settings["summary"]["engine_note"] == res.engine_note
+    with pytest.raises(WorkbenchError, match="the kernel cannot run controller 'lqg_mit'"):
+        run_sweep(controller="lqg_mit", engine="kernel", **SMALL)
+    with pytest.raises(WorkbenchError, match="unknown engine 'gpu'"):
+        run_sweep(engine="gpu", **SMALL)
+
+
 def test_other_seed_other_rows():
     a = run_sweep(**SMALL).rows
     b = run_sweep(seed=1, **SMALL).rows
@@ -333,7 +359,8 @@ def test_ctrl_c_is_one_line_exit_130_no_output_and_no_worker_left(tmp_path, exec
     if executor == "dask":
         pytest.importorskip("distributed")
     out = tmp_path / "rows.csv"
-    argv = [sys.executable, "-m", "workbench.cli", "sweep", "--scenarios", "2", "--duration", "600", "--executor",
+    # 2000 scenarios: the compiled kernel would finish 2 x 600 s before the signal arrives
+    argv = [sys.executable, "-m", "workbench.cli", "sweep", "--scenarios", "2000", "--duration", "600", "--executor",
             executor, "--out", str(out)] + ([] if executor == "local" else ["--workers", "2"])
     env = {**os.environ, "PYTHONPATH": os.pathsep.join([str(Path(sweep.__file__).parents[1]),
                                                         os.environ.get("PYTHONPATH", "")])}
