@@ -46,6 +46,8 @@ from .sim import DiscretePlant, SimResult, _noise_source
 __all__ = ["supported", "unsupported_reason", "available", "simulate_compiled", "sweep_metrics", "KernelMetrics",
            "warm_up", "NOISE_BLOCK"]
 
+#: Scenarios stepped side by side in the innermost loop (see the kernel's comment); results do not depend on it.
+LANES = 8
 #: Samples per noise block: must be the numpy path's (``simulate``'s ``chunk``) so the streams align.
 NOISE_BLOCK = 1024
 
@@ -93,276 +95,283 @@ def _build():
         # metrics layout (mi): window start, half start, period P, first deviation edge, window width w,
         # number of windows, lvdt index
         kw0, kh0, per, e0, ww, nwin, il = mi[0], mi[1], mi[2], mi[3], mi[4], mi[5], mi[6]
-        for i in prange(n):
-            xi = np.empty(nx)
-            xf = np.empty(nx)
-            ym = np.empty(ny)
-            yt = np.empty(ny)
-            for j in range(nx):
-                xi[j] = x[i, j]
-            st = stuck[i]
-            trip = tripped[i]
-            g = b_tq[i, iv]
-            mi_ = dm[i]
-            xp = np.empty(max(nc, 1))
-            xn = np.empty(max(nc, 1))
+        # Scenarios in groups of LANES, the lanes innermost: one scenario's step is a chain of
+        # dependent operations (C x, the controller, Φ x, the friction's division), so lanes
+        # side by side let the CPU overlap their chains; the groups run in parallel.
+        n_groups = (n + LANES - 1) // LANES
+        lb = ci[2] if (kind == _LQG or kind == _KF) else 1
+        for grp in prange(n_groups):
+            i0 = grp * LANES
+            i1 = min(i0 + LANES, n)
+            xf = np.empty((LANES, nx))
+            ym = np.empty((LANES, ny))
+            yt = np.empty((LANES, ny))
+            xp = np.empty((LANES, max(nc, 1)))
+            xn = np.empty((LANES, max(nc, 1)))
             # ring positions, advanced by one per sample (an integer % per access costs more than the step's flops)
-            lb = ci[2] if (kind == _LQG or kind == _KF) else 1
             h = k0 % lb                         # k % lb: the controller's oldest command
             wpos = k0 % blen                    # k % blen: where u[k] goes
-            rpos = (k0 - mi_) % blen            # u[k − m]
-            opos = (k0 - mi_ - 1) % blen        # u[k − m − 1]
             ypos = k0 % per if per > 0 else 0   # y[k − P]
             for k in range(k0, k1):
-                if keep_x:
-                    for j in range(nx):
-                        tr_x[i, k, j] = xi[j]
-                for o in range(ny):
-                    s = 0.0
-                    for j in range(nx):
-                        s += c[i, o, j] * xi[j]
-                    yt[o] = s
-                    if noisy:
-                        v = s + nstd[i, o] * noise[i, k - k0, o]
-                    else:
-                        v = s
-                    q = res[i, o]
-                    if q > 0:
-                        v = np.round(v / q) * q
-                    ym[o] = v
-                rk = ref[0, k] if shared_ref else ref[i, k]
+                for i in range(i0, i1):
+                    l = i - i0
+                    if keep_x:
+                        for j in range(nx):
+                            tr_x[i, k, j] = x[i, j]
+                    four = nx == 4  # the knee's two-domain model, written out (a loop of unknown length is ~3x slower)
+                    if four:
+                        x0, x1, x2, x3 = x[i, 0], x[i, 1], x[i, 2], x[i, 3]
+                    for o in range(ny):
+                        if four:
+                            s = c[i, o, 0] * x0 + c[i, o, 1] * x1 + c[i, o, 2] * x2 + c[i, o, 3] * x3
+                        else:
+                            s = 0.0
+                            for j in range(nx):
+                                s += c[i, o, j] * x[i, j]
+                        yt[l, o] = s
+                        if noisy:
+                            v = s + nstd[i, o] * noise[i, k - k0, o]
+                        else:
+                            v = s
+                        q = res[i, o]
+                        if q > 0:
+                            v = np.round(v / q) * q
+                        ym[l, o] = v
+                    rk = ref[0, k] if shared_ref else ref[i, k]
 
-                # --- the controller: u[k] from (r[k], y[k]) -----------------------------------------
-                u = 0.0
-                if kind == _LQG or kind == _KF:
-                    kdc, clim, cgain, rate = cf[0], cf[1], cf[2], cf[3]
-                    mode, m = ci[0], ci[1]
-                    r_off = nc + ci[2]  # r_f after x_hat and the buffer
-                    if math.isfinite(rate):
-                        d_r = rk - cs[i, r_off]
-                        if d_r > rate:
-                            d_r = rate
-                        elif d_r < -rate:
-                            d_r = -rate
-                        rf = cs[i, r_off] + d_r
-                    else:
-                        rf = rk
-                    cs[i, r_off] = rf
-                    if kind == _KF:
-                        # x_prior = Φ x̂ + Γ u[k−1−m]; x̂ = x_prior + L (y_lvdt − c x_prior)
-                        old = cs[i, nc + h]
-                        for a in range(nc):
+                    # --- the controller: u[k] from (r[k], y[k]) -----------------------------------------
+                    u = 0.0
+                    if kind == _LQG or kind == _KF:
+                        kdc, clim, cgain, rate = cf[0], cf[1], cf[2], cf[3]
+                        mode, m = ci[0], ci[1]
+                        r_off = nc + ci[2]  # r_f after x_hat and the buffer
+                        if math.isfinite(rate):
+                            d_r = rk - cs[i, r_off]
+                            if d_r > rate:
+                                d_r = rate
+                            elif d_r < -rate:
+                                d_r = -rate
+                            rf = cs[i, r_off] + d_r
+                        else:
+                            rf = rk
+                        cs[i, r_off] = rf
+                        if kind == _KF:
+                            # x_prior = Φ x̂ + Γ u[k−1−m]; x̂ = x_prior + L (y_lvdt − c x_prior)
+                            old = cs[i, nc + h]
+                            for a in range(nc):
+                                s = 0.0
+                                for b in range(nc):
+                                    s += cm2[a, b] * cs[i, b]
+                                xp[l, a] = s + old * cvec[1, a]
                             s = 0.0
-                            for b in range(nc):
-                                s += cm2[a, b] * cs[i, b]
-                            xp[a] = s + old * cvec[1, a]
-                        s = 0.0
-                        for a in range(nc):
-                            s += xp[a] * cvec[2, a]
-                        innov = ym[0] - s
-                        for a in range(nc):
-                            cs[i, a] = xp[a] + innov * cvec[3, a]
-                        # prediction Φᵐ x̂ + Σ w_j u[k−m+j]
-                        fb = 0.0
-                        for a in range(nc):
-                            s = 0.0
-                            for b in range(nc):
-                                s += cm1[a, b] * cs[i, b]
-                            pj = h + 1
-                            for jj in range(m):
-                                if pj == lb:
-                                    pj = 0
-                                s += cw[a, jj] * cs[i, nc + pj]
-                                pj += 1
-                            fb += cvec[0, a] * s
-                        tau = -fb + kdc * rf
-                        if tau > clim:
-                            tau = clim
-                        elif tau < -clim:
-                            tau = -clim
-                        cs[i, nc + h] = tau
-                    else:
-                        fb = 0.0
-                        predict = mode == 2 and m > 0
-                        for a in range(nc):
-                            if predict:
+                            for a in range(nc):
+                                s += xp[l, a] * cvec[2, a]
+                            innov = ym[l, 0] - s
+                            for a in range(nc):
+                                cs[i, a] = xp[l, a] + innov * cvec[3, a]
+                            # prediction Φᵐ x̂ + Σ w_j u[k−m+j]
+                            fb = 0.0
+                            for a in range(nc):
                                 s = 0.0
                                 for b in range(nc):
                                     s += cm1[a, b] * cs[i, b]
-                                pj = h
+                                pj = h + 1
                                 for jj in range(m):
-                                    s += cw[a, jj] * cs[i, nc + pj]
-                                    pj += 1
                                     if pj == lb:
                                         pj = 0
-                            else:
-                                s = cs[i, a]
-                            fb += cvec[0, a] * s
-                        tau = -fb + kdc * rf
-                        if tau > clim:
-                            tau = clim
-                        elif tau < -clim:
-                            tau = -clim
-                        if mode == 0 or m == 0:
-                            acting = tau
-                        else:
-                            acting = cs[i, nc + h]
-                        for a in range(nc):
-                            s = 0.0
-                            for b in range(nc):
-                                s += cm2[a, b] * cs[i, b]
-                            s += acting * cvec[1, a]
-                            for jj in range(cols.shape[0]):
-                                s += cgy[a, jj] * ym[cols[jj]]
-                            xn[a] = s
-                        for a in range(nc):
-                            cs[i, a] = xn[a]
-                        if m > 0:
+                                    s += cw[a, jj] * cs[i, nc + pj]
+                                    pj += 1
+                                fb += cvec[0, a] * s
+                            tau = -fb + kdc * rf
+                            if tau > clim:
+                                tau = clim
+                            elif tau < -clim:
+                                tau = -clim
                             cs[i, nc + h] = tau
-                    u = tau / cgain
-                elif kind == _PID:
-                    kp, ki, kd_, bw, cw_, pad, pbd, tt, ulim = cf[0], cf[1], cf[2], cf[3], cf[4], cf[5], cf[6], cf[7], cf[8]
-                    y0 = ym[ci[0]]
-                    e = rk - y0
-                    ed = cw_ * rk - y0
-                    if cs[i, 3] == 0.0:  # first sample: no derivative kick from the initial condition
-                        cs[i, 2] = ed
-                        cs[i, 3] = 1.0
-                    dd = pad * cs[i, 1] + pbd * (ed - cs[i, 2])
-                    cs[i, 1] = dd
-                    cs[i, 2] = ed
-                    v = kp * (bw * rk - y0) + cs[i, 0] + dd
-                    uu = v
-                    if uu > ulim:
-                        uu = ulim
-                    elif uu < -ulim:
-                        uu = -ulim
-                    cs[i, 0] = cs[i, 0] + cf[9] * (ki * e + (uu - v) / tt)
-                    u = uu
-
-                # --- the drive: trip on a non-finite command, delay, saturate ---------------------------
-                if not trip and not math.isfinite(u):
-                    fault[i] = k
-                    trip = True
-                if trip:
-                    u = 0.0
-                ubuf[i, wpos] = u
-                gi, li = gain[i], lim[i]
-                raw = gi * ubuf[i, rpos]
-                tn = raw
-                if tn > li:
-                    tn = li
-                elif tn < -li:
-                    tn = -li
-                sat = tn != raw
-                for a in range(nx):
-                    s = 0.0
-                    for b in range(nx):
-                        s += ad[i, a, b] * xi[b]
-                    xf[a] = s + b_new[i, a] * tn
-                tau_out = tn
-                if has_fraction:
-                    raw_o = gi * ubuf[i, opos]
-                    to = raw_o
-                    if to > li:
-                        to = li
-                    elif to < -li:
-                        to = -li
-                    for a in range(nx):
-                        xf[a] += b_old[i, a] * to
-                    sat = sat or (to != raw_o)
-                    if fmask[i]:
-                        tau_out = to
-                if has_load:
-                    lk = load[0, k] if load.shape[0] == 1 else load[i, k]
-                    for a in range(nx):
-                        xf[a] += b_tq[i, a] * lk
-                fr = 0.0
-                if has_friction:
-                    fst = xf[iv] / g
-                    limit = stic[i] if st else coul[i]
-                    st = abs(fst) <= limit
-                    if st:
-                        fr = fst
-                    else:
-                        fr = coul[i] * np.sign(fst)
-                    for a in range(nx):
-                        xf[a] -= b_tq[i, a] * fr
-                    if st:
-                        xf[iv] = 0.0
-                for a in range(nx):
-                    xi[a] = xf[a]
-
-                if keep:
-                    tr_u[i, k] = u
-                    tr_tau[i, k] = tau_out
-                    tr_f[i, k] = fr
-                    tr_sat[i, k] = sat
-                    for o in range(ny):
-                        tr_y[i, k, o] = ym[o]
-                        tr_yt[i, k, o] = yt[o]
-                if do_metrics:
-                    yl = yt[il]
-                    a_t = abs(tau_out)
-                    if not (math.isfinite(tau_out)):
-                        acc[i, _A_FINITE] = 0.0
-                    for o in range(ny):
-                        if not math.isfinite(yt[o]):
-                            acc[i, _A_FINITE] = 0.0
-                    pk = acc[i, _A_PEAK_TAU]
-                    if a_t > pk or a_t != a_t:
-                        if pk == pk:  # NaN sticks, as in np.max
-                            acc[i, _A_PEAK_TAU] = a_t
-                    a_y = abs(yl)
-                    pk = acc[i, _A_PEAK_Y]
-                    if (a_y > pk or a_y != a_y) and pk == pk:
-                        acc[i, _A_PEAK_Y] = a_y
-                    if k >= kw0:
-                        e_ = yl - rk
-                        acc[i, _A_E2] += e_ * e_
-                        acc[i, _A_Y2] += yl * yl
-                        acc[i, _A_R2] += rk * rk
-                        if sat:
-                            acc[i, _A_SAT_W] += 1.0
-                        if k > kw0:
-                            dr = (tau_out - acc[i, _A_PREV_TAU]) / dt
-                            acc[i, _A_RATE2] += dr * dr
-                    acc[i, _A_PREV_TAU] = tau_out
-                    if k >= kh0:
-                        pk = acc[i, _A_MAX_Y_HALF]
-                        if (a_y > pk or a_y != a_y) and pk == pk:
-                            acc[i, _A_MAX_Y_HALF] = a_y
-                        if sat:
-                            acc[i, _A_SAT_HALF] += 1.0
-                    if nwin > 0 and k >= e0:
-                        wi = (k - e0) // ww
-                        if wi < nwin:
-                            if per > 0:
-                                d_ = yl - yring[i, ypos]
+                        else:
+                            fb = 0.0
+                            predict = mode == 2 and m > 0
+                            for a in range(nc):
+                                if predict:
+                                    s = 0.0
+                                    for b in range(nc):
+                                        s += cm1[a, b] * cs[i, b]
+                                    pj = h
+                                    for jj in range(m):
+                                        s += cw[a, jj] * cs[i, nc + pj]
+                                        pj += 1
+                                        if pj == lb:
+                                            pj = 0
+                                else:
+                                    s = cs[i, a]
+                                fb += cvec[0, a] * s
+                            tau = -fb + kdc * rf
+                            if tau > clim:
+                                tau = clim
+                            elif tau < -clim:
+                                tau = -clim
+                            if mode == 0 or m == 0:
+                                acting = tau
                             else:
-                                d_ = yl
-                            acc[i, _A_DEV + wi] += d_ * d_
-                    if per > 0:
-                        yring[i, ypos] = yl
-                        ypos += 1
-                        if ypos == per:
-                            ypos = 0
+                                acting = cs[i, nc + h]
+                            for a in range(nc):
+                                s = 0.0
+                                for b in range(nc):
+                                    s += cm2[a, b] * cs[i, b]
+                                s += acting * cvec[1, a]
+                                for jj in range(cols.shape[0]):
+                                    s += cgy[a, jj] * ym[l, cols[jj]]
+                                xn[l, a] = s
+                            for a in range(nc):
+                                cs[i, a] = xn[l, a]
+                            if m > 0:
+                                cs[i, nc + h] = tau
+                        u = tau / cgain
+                    elif kind == _PID:
+                        kp, ki, kd_, bw, cw_, pad, pbd, tt, ulim = cf[0], cf[1], cf[2], cf[3], cf[4], cf[5], cf[6], cf[7], cf[8]
+                        y0 = ym[l, ci[0]]
+                        e = rk - y0
+                        ed = cw_ * rk - y0
+                        if cs[i, 3] == 0.0:  # first sample: no derivative kick from the initial condition
+                            cs[i, 2] = ed
+                            cs[i, 3] = 1.0
+                        dd = pad * cs[i, 1] + pbd * (ed - cs[i, 2])
+                        cs[i, 1] = dd
+                        cs[i, 2] = ed
+                        v = kp * (bw * rk - y0) + cs[i, 0] + dd
+                        uu = v
+                        if uu > ulim:
+                            uu = ulim
+                        elif uu < -ulim:
+                            uu = -ulim
+                        cs[i, 0] = cs[i, 0] + cf[9] * (ki * e + (uu - v) / tt)
+                        u = uu
+
+                    # --- the drive: trip on a non-finite command, delay, saturate ---------------------------
+                    if not tripped[i] and not math.isfinite(u):
+                        fault[i] = k
+                        tripped[i] = True
+                    if tripped[i]:
+                        u = 0.0
+                    ubuf[i, wpos] = u
+                    rpos = wpos - dm[i]  # u[k − m]
+                    if rpos < 0:
+                        rpos += blen
+                    opos = rpos - 1  # u[k − m − 1]
+                    if opos < 0:
+                        opos += blen
+                    gi, li = gain[i], lim[i]
+                    raw = gi * ubuf[i, rpos]
+                    tn = raw
+                    if tn > li:
+                        tn = li
+                    elif tn < -li:
+                        tn = -li
+                    sat = tn != raw
+                    if four:
+                        for a in range(4):
+                            xf[l, a] = (ad[i, a, 0] * x0 + ad[i, a, 1] * x1 + ad[i, a, 2] * x2 + ad[i, a, 3] * x3
+                                        + b_new[i, a] * tn)
+                    else:
+                        for a in range(nx):
+                            s = 0.0
+                            for b in range(nx):
+                                s += ad[i, a, b] * x[i, b]
+                            xf[l, a] = s + b_new[i, a] * tn
+                    tau_out = tn
+                    if has_fraction:
+                        raw_o = gi * ubuf[i, opos]
+                        to = raw_o
+                        if to > li:
+                            to = li
+                        elif to < -li:
+                            to = -li
+                        for a in range(nx):
+                            xf[l, a] += b_old[i, a] * to
+                        sat = sat or (to != raw_o)
+                        if fmask[i]:
+                            tau_out = to
+                    if has_load:
+                        lk = load[0, k] if load.shape[0] == 1 else load[i, k]
+                        for a in range(nx):
+                            xf[l, a] += b_tq[i, a] * lk
+                    fr = 0.0
+                    if has_friction:
+                        fst = xf[l, iv] / b_tq[i, iv]
+                        limit = stic[i] if stuck[i] else coul[i]
+                        stuck[i] = abs(fst) <= limit
+                        if stuck[i]:
+                            fr = fst
+                        else:
+                            fr = coul[i] * np.sign(fst)
+                        for a in range(nx):
+                            xf[l, a] -= b_tq[i, a] * fr
+                        if stuck[i]:
+                            xf[l, iv] = 0.0
+                    for a in range(nx):
+                        x[i, a] = xf[l, a]
+
+                    if keep:
+                        tr_u[i, k] = u
+                        tr_tau[i, k] = tau_out
+                        tr_f[i, k] = fr
+                        tr_sat[i, k] = sat
+                        for o in range(ny):
+                            tr_y[i, k, o] = ym[l, o]
+                            tr_yt[i, k, o] = yt[l, o]
+                    if do_metrics:
+                        yl = yt[l, il]
+                        a_t = abs(tau_out)
+                        if not (math.isfinite(tau_out)):
+                            acc[i, _A_FINITE] = 0.0
+                        for o in range(ny):
+                            if not math.isfinite(yt[l, o]):
+                                acc[i, _A_FINITE] = 0.0
+                        pk = acc[i, _A_PEAK_TAU]
+                        if a_t > pk or a_t != a_t:
+                            if pk == pk:  # NaN sticks, as in np.max
+                                acc[i, _A_PEAK_TAU] = a_t
+                        a_y = abs(yl)
+                        pk = acc[i, _A_PEAK_Y]
+                        if (a_y > pk or a_y != a_y) and pk == pk:
+                            acc[i, _A_PEAK_Y] = a_y
+                        if k >= kw0:
+                            e_ = yl - rk
+                            acc[i, _A_E2] += e_ * e_
+                            acc[i, _A_Y2] += yl * yl
+                            acc[i, _A_R2] += rk * rk
+                            if sat:
+                                acc[i, _A_SAT_W] += 1.0
+                            if k > kw0:
+                                dr = (tau_out - acc[i, _A_PREV_TAU]) / dt
+                                acc[i, _A_RATE2] += dr * dr
+                        acc[i, _A_PREV_TAU] = tau_out
+                        if k >= kh0:
+                            pk = acc[i, _A_MAX_Y_HALF]
+                            if (a_y > pk or a_y != a_y) and pk == pk:
+                                acc[i, _A_MAX_Y_HALF] = a_y
+                            if sat:
+                                acc[i, _A_SAT_HALF] += 1.0
+                        if nwin > 0 and k >= e0:
+                            wi = (k - e0) // ww
+                            if wi < nwin:
+                                if per > 0:
+                                    d_ = yl - yring[i, ypos]
+                                else:
+                                    d_ = yl
+                                acc[i, _A_DEV + wi] += d_ * d_
+                        if per > 0:
+                            yring[i, ypos] = yl
+                if per > 0:
+                    ypos += 1
+                    if ypos == per:
+                        ypos = 0
                 h += 1
                 if h == lb:
                     h = 0
                 wpos += 1
                 if wpos == blen:
                     wpos = 0
-                rpos += 1
-                if rpos == blen:
-                    rpos = 0
-                opos += 1
-                if opos == blen:
-                    opos = 0
-            for j in range(nx):
-                x[i, j] = xi[j]
-            stuck[i] = st
-            tripped[i] = trip
 
     return block
 
