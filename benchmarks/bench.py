@@ -56,7 +56,7 @@ from workbench.report import MARKER, Report  # noqa: E402
 
 HERE = Path(__file__).resolve().parent
 #: Run order; files not listed run after these, by name.
-ORDER = ["sim_vs_python_control", "throughput", "physical_limit", "executors", "ident", "big_record", "online"]
+ORDER = ["sim_vs_python_control", "throughput", "physical_limit", "kernel", "executors", "ident", "big_record", "online"]
 #: Keys Report.write sets itself; never carried over from an earlier results.json.
 _OWN_KEYS = {"generator", "experiment", "command", "seed", "figures"}
 #: Files another benchmark may write into the report directory before this driver claims it.

@@ -165,7 +165,9 @@ the flop limit and ≈ {marginal_s * 1e9 / max(mem_bound_ns, 1e-9):.0f}× from t
 would take a compiled inner loop (a whole step per scenario in registers, one pass over memory),
 not more numpy.
 """)
+    context["flop_bound_ns_per_scenario_step"] = flop_bound_ns
     report.results.update({
+        "flop_bound_ns_per_scenario_step": flop_bound_ns,
         "flops_per_scenario_step": flops, "flops_per_scenario_step_plant": flops_plant,
         "flops_per_scenario_step_lqg": flops_lqg, "other_ops_per_scenario_step": other,
         "machine_matmul_flops_per_s": rate_all, "machine_matmul_flops_per_s_one_core": rate_one,

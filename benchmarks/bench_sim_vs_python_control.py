@@ -192,6 +192,17 @@ def build(report, *, quick, context):
     one = knee_plant(params[:1], sensors=False)
     t_one = _best(lambda: simulate(one, make_controller("lqg"), bref), repeats)
     speed = {k: v / sim_per for k, v in pc_time.items()}
+    # the compiled kernel on the same batch, same traces out (checked against the numpy path first)
+    from workbench import kernel
+
+    kres = kernel.simulate_compiled(plant, make_controller("lqg"), bref)
+    nres = simulate(plant, make_controller("lqg"), bref)
+    k_err = float(np.max(np.abs(kres.y - nres.y)) / np.max(np.abs(nres.y)))
+    del nres
+    if not k_err <= TOLERANCE:
+        raise RuntimeError(f"the kernel and the simulator disagree (relative {k_err:.3g}); not timing")
+    t_kernel = _best(lambda: kernel.simulate_compiled(plant, make_controller("lqg"), bref), repeats)
+    kernel_per = t_kernel / (n_batch * batch_s)
 
     report.text(f"""
 Answers first: on {len(params)} scenarios (nominal; Coulomb × 3 with a 7.4 ms fractional delay; spring
@@ -212,6 +223,8 @@ chain per step per scenario), against the batched simulator on N = {n_batch} dra
          "µs per step": sim_per * DT_S * 1e6, "simulator speedup": 1.0},
         {"run": "workbench simulator, N = 1", "s per scenario-second": t_one / batch_s,
          "µs per step": t_one / batch_s * DT_S * 1e6, "simulator speedup": sim_per / (t_one / batch_s)},
+        {"run": f"workbench compiled kernel (traces kept, as simulate), N = {n_batch}", "s per scenario-second": kernel_per,
+         "µs per step": kernel_per * DT_S * 1e6, "simulator speedup": sim_per / kernel_per},
     ], digits=3)
     target = 200
     report.text(f"""
@@ -220,6 +233,9 @@ the faster peer), {speed['interconnected']:.0f}× against the interconnected one
 {"(met)" if speed['fused'] >= target else "(**not met** against the fused loop" + (", met against the interconnected one)" if speed['interconnected'] >= target else ")")}.
 {_single_sentence(pc_time['fused'] / (t_one / batch_s))} Batching is the ratio: the
 simulator's cost per scenario-second falls {(t_one / batch_s) / sim_per:.0f}× from N = 1 to N = {n_batch}.
+The compiled kernel (`workbench.kernel`, same traces to {k_err:.0e}) runs the same batch
+{sim_per / kernel_per:.0f}× faster than the numpy simulator, {pc_time['fused'] / kernel_per:.0f}× the fused python-control loop
+(with every trace written out; the sweep's metrics-only run is in the kernel section).
 """)
     report.results.update({
         "sim_speedup_vs_python_control": speed["fused"],
@@ -231,4 +247,8 @@ simulator's cost per scenario-second falls {(t_one / batch_s) / sim_per:.0f}× f
         "sim_vs_python_control_max_relative_difference": worst,
         "python_control_timed_scenarios": len(params), "python_control_timed_seconds_each": check_s,
     })
+    report.results.update({"kernel_traces_s_per_scenario_second": kernel_per,
+                           "kernel_traces_speedup_vs_python_control": pc_time["fused"] / kernel_per})
     context["sim_s_per_scenario_second"] = sim_per
+    context["python_control_s_per_scenario_second"] = pc_time["fused"]
+    context["python_control_interconnected_s_per_scenario_second"] = pc_time["interconnected"]

@@ -1,0 +1,230 @@
+"""The compiled closed-loop kernel (:mod:`workbench.kernel`) beside the numpy path, python-control and the flop limit.
+
+Answers first: the kernel's traces against :func:`workbench.sim.simulate` on drawn scenarios
+with noise and quantisation (the same noise streams), largest relative difference. Then:
+
+* **compute**: the sweep's work, 1000 scenarios × 10 s with the report's LQG (in-loop metrics,
+  no traces, :func:`workbench.kernel.sweep_metrics`), on one thread and on all cores, without
+  sensors (the loop python-control runs) and with them (the sweep's); per scenario-second
+  against the fused python-control loop and the numpy path (their numbers from the
+  sim-vs-python-control section of this run), and per scenario-step against the flop bound
+  of the physical-limit section (its hand count, one core's matmul rate);
+* **end to end**: the real ``workbench sweep --scenarios 1000 --duration 10`` process (imports,
+  draw, plants, the kernel loaded from numba's cache, CSV) against python-control's fused
+  ``input_output_response`` loop per scenario-second times the sweep's 10000 scenario-seconds;
+  the numpy path's process (``--engine numpy``) and the adaptive ``--controller lqg_mit``
+  (which the kernel does not run yet: numpy path) beside it;
+* **compilation**: a fresh process with an empty numba cache (the first run on a machine) and
+  one with the cache filled (every later run).
+"""
+
+from __future__ import annotations
+
+import importlib.util
+import os
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+
+from workbench import kernel
+from workbench.control.robustness import sine_reference
+from workbench.sim import knee_plant, simulate
+from workbench.sweep import DT_S, draw_scenarios, make_controller, scenario_params
+
+TITLE = "Compiled kernel: the closed loop in numba, against python-control, the numpy path and the flop limit"
+
+HERE = Path(__file__).resolve().parent
+
+
+def _sibling(name: str):
+    spec = importlib.util.spec_from_file_location(f"_bench_{name}", HERE / f"bench_{name}.py")
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+    return mod
+
+
+def _best(f, repeats):
+    best = np.inf
+    for _ in range(repeats):
+        t0 = time.perf_counter()
+        f()
+        best = min(best, time.perf_counter() - t0)
+    return best
+
+
+def _env(**extra):
+    root = str(HERE.parent)
+    return {**os.environ, "PYTHONPATH": os.pathsep.join([root, os.environ.get("PYTHONPATH", "")]), **extra}
+
+
+def _process(argv, *, env=None, cwd=None) -> float:
+    t0 = time.perf_counter()
+    subprocess.run([sys.executable, *argv], check=True, capture_output=True, env=env or _env(), cwd=cwd, timeout=3600)
+    return time.perf_counter() - t0
+
+
+def _python_control_peer(context, quick) -> tuple[float, float, str]:
+    """(fused, interconnected) python-control s per scenario-second, from this run or measured here."""
+    if "python_control_s_per_scenario_second" in context:
+        return (context["python_control_s_per_scenario_second"],
+                context["python_control_interconnected_s_per_scenario_second"], "the sim-vs-python-control section")
+    pc = _sibling("sim_vs_python_control")
+    p = scenario_params(draw_scenarios(n_scenarios=1, seed=0).iloc[0].to_dict())
+    ref = sine_reference(duration_s=0.3 if quick else 1.0, dt_s=DT_S)
+    inter, fused, x0 = pc.python_control_loops(knee_plant(p, sensors=False), make_controller("lqg"))
+    dur = ref.size * DT_S
+    return (_best(lambda: pc._pc_run(fused, x0, ref), 1) / dur, _best(lambda: pc._pc_run(inter, x0, ref), 1) / dur,
+            "measured here on one scenario")
+
+
+def build(report, *, quick, context):
+    n = 100 if quick else 1000
+    duration_s = 1.0 if quick else 10.0
+    repeats = 1 if quick else 3
+    n_steps = int(round(duration_s / DT_S))
+    table = draw_scenarios(n_scenarios=n, seed=0)
+    params = [scenario_params(r) for r in table.drop(columns="scenario").to_dict(orient="records")]
+    ctrl = make_controller("lqg")
+
+    # 1. answers: traces of 20 drawn scenarios with sensors, 2 s, every registered controller the kernel runs
+    check = knee_plant(params[:20], dt_s=DT_S)
+    cref = sine_reference(duration_s=2.0, dt_s=DT_S)
+    worst = 0.0
+    for name in ("lqg", "lqg_kf", "pid"):
+        c = make_controller(name)
+        a, b = simulate(check, c, cref, seed=0), kernel.simulate_compiled(check, c, cref, seed=0)
+        for f in ("u", "torque_nm", "y", "y_true", "friction_nm"):
+            x, y = getattr(a, f), getattr(b, f)
+            scale = np.max(np.abs(x).reshape(x.shape[0], -1), axis=1)
+            rel = np.max(np.abs(x - y).reshape(x.shape[0], -1), axis=1) / np.maximum(scale, 1e-300)
+            worst = max(worst, float(np.max(rel)))
+        if not np.array_equal(a.saturated, b.saturated) or not np.array_equal(a.fault_step, b.fault_step):
+            raise RuntimeError(f"kernel and numpy path disagree on saturation or faults ({name}); not timing")
+    if not worst <= 1e-10:
+        raise RuntimeError(f"kernel and numpy path disagree (relative {worst:.3g} > 1e-10); not timing")
+
+    # 2. compute: the sweep's work in the kernel
+    ref = sine_reference(duration_s=duration_s, dt_s=DT_S)
+    plants = {"no sensors": knee_plant(params, sensors=False), "sensors": knee_plant(params)}
+    kernel.sweep_metrics(plants["sensors"], ctrl, ref[:100])  # loaded (or compiled) before timing
+    import numba
+
+    cores = numba.config.NUMBA_NUM_THREADS
+    t = {}
+    for label, plant in plants.items():
+        for threads in sorted({1, cores}):
+            t[label, threads] = _best(lambda: kernel.sweep_metrics(plant, ctrl, ref, threads=threads), repeats)
+    # the noise alone: per-scenario numpy Generators, as the numpy path draws it
+    from workbench.sim import _noise_source
+
+    def draw():
+        it = _noise_source(0, np.arange(n), 2, kernel.NOISE_BLOCK)
+        for _ in range(-(-n_steps // kernel.NOISE_BLOCK)):
+            next(it)
+    t_noise = _best(draw, repeats)
+
+    pc_fused, pc_inter, pc_src = _python_control_peer(context, quick)
+    sim_per = context.get("sim_s_per_scenario_second")
+    flop_ns = context.get("flop_bound_ns_per_scenario_step")
+    scen_s = n * duration_s
+    best_ns = {k: v / (n * n_steps) * 1e9 for k, v in t.items()}
+    rows = []
+    for (label, threads), secs in t.items():
+        per = secs / scen_s
+        rows.append({"kernel run": f"{label}, {threads} thread{'s' if threads > 1 else ''}", "time (s)": secs,
+                     "ns per scenario-step": best_ns[label, threads],
+                     "× fused python-control": pc_fused / per,
+                     "× numpy path": (sim_per / per) if sim_per else "not measured",
+                     "× flop bound (time)": (best_ns[label, threads] / flop_ns) if flop_ns else "not measured"})
+    report.text(f"""
+Answers first: on 20 drawn scenarios × 2 s with noise and quantisation, for `lqg`, `lqg_kf` and `pid`,
+the kernel's traces (command, torque, friction, measured and true outputs) agree with the numpy
+path's to {worst:.1e} of each signal's largest value, saturation and faults exactly.
+
+**Compute.** {n} drawn scenarios × {duration_s:g} s with the report's LQG, the sweep's metrics accumulated in
+the loop (best of {repeats}). Peers: python-control's fused loop ({pc_fused * 1e3:.1f} ms per scenario-second,
+{pc_src}), the numpy path (`simulate`, this run's sim-vs-python-control section) and the flop bound of
+the physical-limit section ({f"{flop_ns:.1f} ns" if flop_ns else "not measured"} per scenario-step: its hand count at one core's matmul rate).
+""")
+    report.table(rows, digits=3)
+    k1 = t["no sensors", 1] / scen_s
+    kbest = min(t[k] for k in t if k[0] == "no sensors") / scen_s
+    ks = min(t[k] for k in t if k[0] == "sensors")
+    report.text(f"""
+Against the fused python-control loop: {pc_fused / kbest:.0f}× (best thread count; {pc_fused / k1:.0f}× on one thread);
+target ≥ 1500× {"(met)" if pc_fused / kbest >= 1500 else "(**not met**)"}. {"Against the flop bound: " + f"{min(best_ns[k] for k in best_ns if k[0] == 'no sensors') / flop_ns:.1f}× its time; target within 5× " + ("(met)." if min(best_ns[k] for k in best_ns if k[0] == 'no sensors') / flop_ns <= 5 else "(**not met**).") if flop_ns else ""}
+With the sensors the sweep runs with, the noise costs most of the difference: drawing it alone, from one
+numpy Generator per scenario as the numpy path does (so both paths see the same numbers), takes
+{t_noise:.2f} s of the {ks:.2f} s. Why not at the flop bound: one scenario's step is a chain of dependent
+operations (C x, quantisation, the controller, Φ x, the friction's division), so its latency, not the
+arithmetic, sets the time; the kernel steps 8 scenarios side by side so the CPU overlaps their chains,
+and the per-scenario delay lines, friction and saturation branches stay scalar code (no SIMD).
+""")
+
+    # 3. end to end: the sweep process
+    with tempfile.TemporaryDirectory() as tmp:
+        sweep_args = ["-m", "workbench.cli", "sweep", "--scenarios", str(n), "--duration", f"{duration_s:g}", "--quiet",
+                      "--force"]
+        _process(sweep_args + ["--out", str(Path(tmp) / "warm.csv")])  # numba's cache, the files: warm
+        e2e = {}
+        e2e["kernel"] = min(_process(sweep_args + ["--out", str(Path(tmp) / "k.csv")]) for _ in range(2 if not quick else 1))
+        e2e["numpy"] = _process(sweep_args + ["--engine", "numpy", "--out", str(Path(tmp) / "n.csv")])
+        ad_n = 20 if quick else 100
+        ad_args = ["-m", "workbench.cli", "sweep", "--scenarios", str(ad_n), "--duration", f"{duration_s:g}", "--quiet",
+                   "--force", "--controller", "lqg_mit"]
+        e2e["lqg_mit"] = _process(ad_args + ["--out", str(Path(tmp) / "a.csv")])
+        # compilation: an empty cache (the first run on a machine), then the filled one
+        cache = Path(tmp) / "numba-cache"
+        code = "import time; t=time.perf_counter(); from workbench import kernel; kernel.warm_up(); print(time.perf_counter()-t)"
+        cold = float(subprocess.run([sys.executable, "-c", code], check=True, capture_output=True, text=True,
+                                    env=_env(NUMBA_CACHE_DIR=str(cache))).stdout.split()[-1])
+        warm = float(subprocess.run([sys.executable, "-c", code], check=True, capture_output=True, text=True,
+                                    env=_env(NUMBA_CACHE_DIR=str(cache))).stdout.split()[-1])
+    peer = pc_fused * scen_s
+    peer_inter = pc_inter * scen_s
+    ad_peer = pc_fused * ad_n * duration_s
+    report.text(f"""
+**End to end**, the `workbench sweep` process as a user runs it (fresh interpreter; imports, draw, plants,
+kernel from numba's cache, CSV and sidecar), against python-control's `input_output_response` loop for
+the same scenario-seconds ({pc_fused * 1e3:.1f} ms each fused, {pc_inter * 1e3:.1f} ms interconnected):
+""")
+    report.table([
+        {"process": f"sweep --scenarios {n} --duration {duration_s:g} (kernel, default)", "wall (s)": e2e["kernel"],
+         "× python-control fused": peer / e2e["kernel"], "× interconnected": peer_inter / e2e["kernel"]},
+        {"process": f"same, --engine numpy", "wall (s)": e2e["numpy"],
+         "× python-control fused": peer / e2e["numpy"], "× interconnected": peer_inter / e2e["numpy"]},
+        {"process": f"sweep --scenarios {ad_n} --duration {duration_s:g} --controller lqg_mit (numpy path)",
+         "wall (s)": e2e["lqg_mit"], "× python-control fused": ad_peer / e2e["lqg_mit"],
+         "× interconnected": pc_inter * ad_n * duration_s / e2e["lqg_mit"]},
+    ], digits=3)
+    report.text(f"""
+Targets: the sweep process ≥ 200× python-control ({"met" if peer / e2e["kernel"] >= 200 else "**not met**"}: {peer / e2e["kernel"]:.0f}×); the
+adaptive `lqg_mit` sweep ≥ 100× ({"met" if ad_peer / e2e["lqg_mit"] >= 100 else "**not met**"}: {ad_peer / e2e["lqg_mit"]:.0f}×; the
+MRAS layers are not in the kernel yet, so it runs on the numpy path, one batched numpy step per sample; its
+peer is the plain LQG loop in python-control, cheaper than an adaptive one, so the ratio flatters
+python-control). Of the kernel sweep's {e2e["kernel"]:.2f} s, the loop is about {ks:.2f} s (compute above; its
+noise {t_noise:.2f} s); the rest is the interpreter, the imports (numba's and the workbench's, and loading the
+compiled kernel: {warm:.2f} s together), the draw and the {n} plants' matrix exponentials.
+
+**Compilation**: the first process on a machine (empty numba cache) pays {cold:.1f} s to import and compile
+the kernel; every later one imports and loads it in {warm:.2f} s. `pip install -e .` brings numba; nothing else is needed.
+""")
+    report.results.update({
+        "kernel_ns_per_scenario_step": {f"{k[0]}, {k[1]} threads": v for k, v in best_ns.items()},
+        "kernel_speedup_vs_python_control": pc_fused / kbest,
+        "kernel_speedup_vs_python_control_one_thread": pc_fused / k1,
+        "kernel_speedup_vs_numpy_path": (sim_per / kbest) if sim_per else None,
+        "kernel_time_vs_flop_bound": (min(best_ns[k] for k in best_ns if k[0] == "no sensors") / flop_ns)
+        if flop_ns else None,
+        "kernel_noise_draw_s": t_noise, "kernel_sweep_compute_s": ks,
+        "sweep_process_s": e2e["kernel"], "sweep_process_numpy_s": e2e["numpy"], "sweep_process_lqg_mit_s": e2e["lqg_mit"],
+        "sweep_process_speedup_vs_python_control": peer / e2e["kernel"],
+        "sweep_process_numpy_speedup_vs_python_control": peer / e2e["numpy"],
+        "sweep_process_lqg_mit_speedup_vs_python_control": ad_peer / e2e["lqg_mit"],
+        "kernel_compile_cold_s": cold, "kernel_load_cached_s": warm,
+        "kernel_bench_scenarios": n, "kernel_bench_duration_s": duration_s,
+    })
