@@ -144,7 +144,9 @@ def _build():
                     if kind == _LQG or kind == _KF:
                         kdc, clim, cgain, rate = cf[0], cf[1], cf[2], cf[3]
                         mode, m = ci[0], ci[1]
-                        r_off = nc + ci[2]  # r_f after x_hat and the buffer
+                        # the command ring is written twice (at h and h + lb), so m consecutive entries from any
+                        # h are one contiguous run: no wrap test in the prediction's dot product
+                        r_off = nc + 2 * ci[2]  # r_f after x_hat and the ring
                         if math.isfinite(rate):
                             d_r = rk - cs[i, r_off]
                             if d_r > rate:
@@ -175,12 +177,9 @@ def _build():
                                 s = 0.0
                                 for b in range(nc):
                                     s += cm1[a, b] * cs[i, b]
-                                pj = h + 1
+                                base = nc + h + 1
                                 for jj in range(m):
-                                    if pj == lb:
-                                        pj = 0
-                                    s += cw[a, jj] * cs[i, nc + pj]
-                                    pj += 1
+                                    s += cw[a, jj] * cs[i, base + jj]
                                 fb += cvec[0, a] * s
                             tau = -fb + kdc * rf
                             if tau > clim:
@@ -188,6 +187,7 @@ def _build():
                             elif tau < -clim:
                                 tau = -clim
                             cs[i, nc + h] = tau
+                            cs[i, nc + lb + h] = tau
                         else:
                             fb = 0.0
                             predict = mode == 2 and m > 0
@@ -196,12 +196,9 @@ def _build():
                                     s = 0.0
                                     for b in range(nc):
                                         s += cm1[a, b] * cs[i, b]
-                                    pj = h
+                                    base = nc + h
                                     for jj in range(m):
-                                        s += cw[a, jj] * cs[i, nc + pj]
-                                        pj += 1
-                                        if pj == lb:
-                                            pj = 0
+                                        s += cw[a, jj] * cs[i, base + jj]
                                 else:
                                     s = cs[i, a]
                                 fb += cvec[0, a] * s
@@ -226,6 +223,7 @@ def _build():
                                 cs[i, a] = xn[l, a]
                             if m > 0:
                                 cs[i, nc + h] = tau
+                                cs[i, nc + lb + h] = tau
                         u = tau / cgain
                     elif kind == _PID:
                         kp, ki, kd_, bw, cw_, pad, pbd, tt, ulim = cf[0], cf[1], cf[2], cf[3], cf[4], cf[5], cf[6], cf[7], cf[8]
@@ -426,7 +424,7 @@ def _spec(ctrl, ny: int) -> _Spec | str:
         return _Spec(kind=_LQG, cm1=_f(ctrl.phi_m), cm2=_f(ctrl.phi_e),
                      cw=_f(ctrl.pred_w if m else np.zeros((nc, 1))), cvec=cvec, cgy=_f(ctrl.gam_y), cols=cols,
                      cf=_cf(ctrl.design.Kdc, ctrl.limit, ctrl.gain, ctrl.rate),
-                     ci=np.array([_MODES[ctrl.mode], m, lb], dtype=np.int64), width=nc + lb + 1)
+                     ci=np.array([_MODES[ctrl.mode], m, lb], dtype=np.int64), width=nc + 2 * lb + 1)
     if t is KalmanLqgController:
         kd = ctrl.kd
         nc = kd.phi.shape[0]
@@ -439,7 +437,7 @@ def _spec(ctrl, ny: int) -> _Spec | str:
         return _Spec(kind=_KF, cm1=_f(ctrl.phi_m), cm2=_f(kd.phi), cw=_f(ctrl.pred_w if m else np.zeros((nc, 1))),
                      cvec=cvec, cgy=np.zeros((nc, 1)), cols=np.zeros(0, dtype=np.int64),
                      cf=_cf(ctrl.Kdc, ctrl.limit, ctrl.gain, ctrl.rate),
-                     ci=np.array([0, m, m + 1], dtype=np.int64), width=nc + m + 2)
+                     ci=np.array([0, m, m + 1], dtype=np.int64), width=nc + 2 * (m + 1) + 1)
     if t is PidController:
         g = ctrl.g
         if not 0 <= ctrl.col < ny:
