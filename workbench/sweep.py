@@ -29,6 +29,14 @@ a 100-scenario sweep), and its sensor noise from ``(seed, i)`` alone
 not depend on how the scenarios are chunked or which executor runs the chunks
 (``tests/test_sweep.py`` checks local, processes and dask against each other).
 
+Engines: a chunk runs on the compiled kernel (:mod:`workbench.kernel`: the closed loop in
+numba, the metrics accumulated in the loop, no traces kept) when the kernel runs the
+controller (``lqg``, ``lqg_kf``, ``pid``), else on the numpy path (:func:`workbench.sim.simulate`
+and :func:`workbench.control.robustness.tracking_metrics`), the reference; the two agree to
+1e-10 (``tests/test_kernel.py``). ``engine="numpy"`` forces the reference path; which engine
+ran, and why, is in the result and the sidecar (``engine``, ``engine_note``). On the kernel,
+``local`` spreads a chunk's scenarios over numba's threads; worker processes run one thread each.
+
 Executors: ``local`` runs the chunks one after the other in this process (one batched
 simulation per chunk: the fast path); ``processes`` runs them on a
 ``concurrent.futures.ProcessPoolExecutor``; ``dask`` on a ``dask.distributed`` cluster,
