@@ -121,6 +121,13 @@ def build(report, *, quick, context):
         tiny = {ex: r["wall_s"] for ex, r in _round_robin(
             lambda ex: _sweep(2, 0.01, ex, tmp / f"tiny_{ex}.csv", repeats=1, extra=("--window", "0.005")),
             1 if quick else 2).items()}
+        # an adaptive controller the kernel does not run: the numpy path, where a worker's second core matters
+        n_ad = 20 if quick else 200
+        adaptive = _round_robin(lambda ex: _sweep(n_ad, dur, ex, tmp / f"ad_{ex}.csv", repeats=1,
+                                                  extra=("--controller", "lqg_mit")), 1)
+        ad_csv = {ex: (tmp / f"ad_{ex}.csv").read_bytes() for ex in adaptive}
+        if not all(ad_csv[ex] == ad_csv["local"] for ex in ad_csv):
+            raise RuntimeError("the executors' CSVs differ for lqg_mit: same seed must give the same rows")
         scale = big = None
         if not quick:
             # a sweep large enough that start-up is a small part: how the work itself scales
@@ -135,7 +142,8 @@ def build(report, *, quick, context):
              "peak memory, main / workers (MB)": f"{_mb(r['peak_bytes'])} / {_mb(r['workers_peak_bytes'])}"}
             for ex, r in runs.items()]
     report.text(f"""
-{n} scenarios × {dur:g} s ({steps / 1e6:g} M scenario-steps), seed 0, LQG, default ranges; two workers for
+{n} scenarios × {dur:g} s ({steps / 1e6:g} M scenario-steps), seed 0, LQG (on the compiled kernel: `local` spreads the
+scenarios over numba's threads on both cores, each worker process runs one thread), default ranges; two workers for
 `processes` and `dask` (the machine's two cores; dask starts its own LocalCluster of worker
 processes). Each row is the best of {1 if quick else 2} runs, the executors taking turns. The CSVs of the three executors are
 {"byte-identical" if identical else "DIFFERENT"}. 1-minute load average when this section started: {load:.2f}
@@ -151,6 +159,17 @@ and nannies). At this size that start-up is a large part of the parallel runs.
 """ if not quick else f"""
 Quick run: {n} × {dur:g} s is too small for the executors to pay off; see the full run.
 """)
+    al = adaptive["local"]["wall_s"]
+    report.table([{"executor": ex, "command": f"`{r['command']}`", "wall time (s)": r["wall_s"], "× local": al / r["wall_s"]}
+                  for ex, r in adaptive.items()], digits=3)
+    report.text(f"""
+**When each executor pays.** On the kernel the local run already uses both cores (numba threads over the
+scenarios), so on one machine `processes` and `dask` add only their start-up: they pay on a cluster of
+several machines (dask with a `--scheduler`), not here. On the numpy path (above: `lqg_mit`, which the
+kernel does not run yet, {n_ad} scenarios; CSVs identical across executors) the local run is one batched
+numpy loop on one core, and two workers give (start-up included, at this size) processes {al / adaptive["processes"]["wall_s"]:.2f}× and dask
+{al / adaptive["dask"]["wall_s"]:.2f}×.
+""")
     if scale:
         sl = scale["local"]["wall_s"]
         report.table([{"executor": ex, "command": f"`{r['command']}`", "wall time (s)": r["wall_s"],
@@ -164,7 +183,8 @@ fresh memory in each worker, and whatever else runs on the machine).
         report.text(f"""
 **Memory at scale.** `{big['command']}` (10⁸ scenario-steps) ran in {big['wall_s']:.1f} s with a peak
 memory of {_mb(big['peak_bytes'])} MB (the process's high-water mark): one `SimResult` of it would need ≈
-{BYTES_PER_SCENARIO_STEP * 1e8 / 2**30:.1f} GiB; the sweep runs it in chunks of at most 512 MiB and keeps only the metrics.
+{BYTES_PER_SCENARIO_STEP * 1e8 / 2**30:.1f} GiB; the kernel keeps no traces (one 1024-sample noise block per scenario at a
+time, and the metrics), and the numpy path runs in chunks of at most 512 MiB.
 (The sweep's own summary: {big['summary']}.)
 """)
     report.results.update({
@@ -176,6 +196,8 @@ memory of {_mb(big['peak_bytes'])} MB (the process's high-water mark): one `SimR
         "executor_peak_memory_bytes": {ex: r["peak_bytes"] for ex, r in runs.items()},
         "executor_workers_peak_memory_bytes": {ex: r["workers_peak_bytes"] for ex, r in runs.items()},
         "executor_load_average_1min": load,
+        "executor_lqg_mit_wall_time_s": {ex: r["wall_s"] for ex, r in adaptive.items()},
+        "executor_lqg_mit_speedup_vs_local": {ex: al / r["wall_s"] for ex, r in adaptive.items()},
         f"sweep_{n}x{dur:g}s_local_wall_time_s": local,
     })
     if scale:
