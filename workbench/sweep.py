@@ -444,7 +444,9 @@ def _choose_engine(engine: str | None, ctrl: Controller, controller: str) -> tup
         raise WorkbenchError(f"unknown engine '{engine}' (available: {', '.join(ENGINES)})")
     if engine == "numpy":
         return "numpy", "numpy path as asked"
-    why = kernel.unsupported_reason(ctrl) if kernel.available() else "numba does not import"
+    why = kernel.unsupported_reason(ctrl)
+    if why is None and not kernel.available():
+        why = "numba does not import"
     if why is None:
         return "kernel", "compiled kernel (workbench.kernel)"
     if engine == "kernel":
