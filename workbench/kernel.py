@@ -28,15 +28,20 @@ Two ways out:
   sine), a ring of P values per scenario, and nothing else.
 
 Compilation: one function, ``cache=True`` (numba's on-disk cache beside this file, or in
-``NUMBA_CACHE_DIR``), so only the first process on a machine pays it (tens of seconds
-on a slow two-core machine, measured in the benchmarks); later processes load it in about
-a second.
+``NUMBA_CACHE_DIR``), so only the first process on a machine pays it: 18 s measured on the
+benchmark's loaded two-core machine (``workbench bench``, kernel section); a later process
+imports numba and loads the compiled kernel in about 2 s. Editing this file invalidates the cache.
+
+Threads: ``prange`` over groups of :data:`LANES` scenarios (numba's threads, all cores by
+default; ``threads=`` sets them per call). Each scenario's arithmetic is the same whatever the
+threads, lanes or chunking, so the rows of a sweep do not depend on them.
 """
 
 from __future__ import annotations
 
+import contextlib
 import math
-import os
+import threading
 from dataclasses import dataclass
 
 import numpy as np
@@ -494,9 +499,18 @@ _D3 = np.zeros((1, 1, 1))
 _B2 = np.zeros((1, 1), dtype=bool)
 
 
-def _threads(threads: int | None):
-    import contextlib
+_LOCK = threading.Lock()
 
+
+def _threading_layer() -> str | None:
+    """numba's threading layer, None before the first parallel call (when it is chosen)."""
+    try:
+        return _jit().threading_layer()
+    except ValueError:
+        return None
+
+
+def _threads(threads: int | None):
     nb = _jit()
 
     @contextlib.contextmanager
@@ -570,12 +584,15 @@ def _run(plant: DiscretePlant, controller, reference, *, load_torque_nm, x0, see
         mi, acc, yring, dt_m = np.zeros(7, dtype=np.int64), _D2, _D2, 1.0
 
     fn = _compiled()
+    # numba's fallback threading layer (workqueue, when neither OpenMP nor TBB is there) must not be
+    # entered by two threads at once (dask with threads): one call at a time then
+    guard = _LOCK if _threading_layer() in ("workqueue", None) else contextlib.nullcontext()
     noise_iter = _noise_source(seed, ids, ny, NOISE_BLOCK) if noisy else None
     args_plant = (c(plant.ad), c(plant.b_new), c(plant.b_old), c(plant.b_torque), c(plant.c), m,
                   c(plant.torque_per_amp_nm), c(plant.torque_limit_nm), c(plant.coulomb_nm), c(plant.stiction_nm),
                   c(plant.noise_std), c(plant.resolution), int(iv), bool(np.any(plant.delay_fraction > 0)),
                   np.ascontiguousarray(plant.delay_fraction > 0), bool(np.any(plant.stiction_nm > 0)), noisy)
-    with _threads(threads):
+    with guard, _threads(threads):
         for k0 in range(0, n_steps, NOISE_BLOCK):
             k1 = min(k0 + NOISE_BLOCK, n_steps)
             noise = next(noise_iter) if noisy else _D3
