@@ -142,6 +142,20 @@ def test_unstable_loops_are_judged_alike():
             np.testing.assert_allclose(getattr(got, field), getattr(want, field), rtol=RTOL, atol=0)
 
 
+def test_sustained_growth_is_judged_alike():
+    # the PID with 40 and 41 ms of delay (just past its margin) over 1.5 s: an oscillation growing
+    # 1.6-2x over the second half's four windows, still below the blow-up level (10x the
+    # reference) and never at the torque limit, so only loop_stable's growth test fails it
+    plant = knee_plant([P.replace(delay_s=0.04), P.replace(delay_s=0.041)], dt_s=DT)
+    ref = sine_reference(duration_s=1.5, dt_s=DT)
+    res = simulate(plant, _pid(), ref, seed=0)
+    y = res.output("lvdt", measured=False)[:, ref.size // 2:]
+    assert np.all(np.max(np.abs(y), axis=1) < 10 * 1e-3) and not res.saturated.any()
+    want = tracking_metrics(res, window_s=0.5, dt_s=DT)
+    got = kernel.sweep_metrics(plant, _pid(), ref, window_s=0.5, seed=0)
+    assert want.stable.tolist() == [False, False] and got.stable.tolist() == [False, False]
+
+
 def test_blow_up_to_non_finite_trips_the_drive_at_the_same_sample():
     # an unstable plant (pole at +3000 1/s) overflows; the PID's command turns NaN and the drive trips
     plant = discrete_plant(np.array([[0.0, 1.0], [0.0, 3000.0]]), np.array([0.0, 1.0]), np.eye(2), dt_s=DT,
