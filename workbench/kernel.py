@@ -196,7 +196,18 @@ def _build():
                         else:
                             fb = 0.0
                             predict = mode == 2 and m > 0
-                            for a in range(nc):
+                            two = nc == 2 and predict  # the report's design: both chains in one pass
+                            if two:
+                                h0, h1 = cs[i, 0], cs[i, 1]
+                                s0 = cm1[0, 0] * h0 + cm1[0, 1] * h1
+                                s1 = cm1[1, 0] * h0 + cm1[1, 1] * h1
+                                base = nc + h
+                                for jj in range(m):
+                                    bj = cs[i, base + jj]
+                                    s0 += cw[0, jj] * bj
+                                    s1 += cw[1, jj] * bj
+                                fb = cvec[0, 0] * s0 + cvec[0, 1] * s1
+                            for a in range(0 if two else nc):
                                 if predict:
                                     s = 0.0
                                     for b in range(nc):
@@ -216,16 +227,26 @@ def _build():
                                 acting = tau
                             else:
                                 acting = cs[i, nc + h]
-                            for a in range(nc):
-                                s = 0.0
-                                for b in range(nc):
-                                    s += cm2[a, b] * cs[i, b]
-                                s += acting * cvec[1, a]
+                            if two:
+                                n0 = cm2[0, 0] * h0 + cm2[0, 1] * h1 + acting * cvec[1, 0]
+                                n1 = cm2[1, 0] * h0 + cm2[1, 1] * h1 + acting * cvec[1, 1]
                                 for jj in range(cols.shape[0]):
-                                    s += cgy[a, jj] * ym[l, cols[jj]]
-                                xn[l, a] = s
-                            for a in range(nc):
-                                cs[i, a] = xn[l, a]
+                                    yj = ym[l, cols[jj]]
+                                    n0 += cgy[0, jj] * yj
+                                    n1 += cgy[1, jj] * yj
+                                cs[i, 0] = n0
+                                cs[i, 1] = n1
+                            else:
+                                for a in range(nc):
+                                    s = 0.0
+                                    for b in range(nc):
+                                        s += cm2[a, b] * cs[i, b]
+                                    s += acting * cvec[1, a]
+                                    for jj in range(cols.shape[0]):
+                                        s += cgy[a, jj] * ym[l, cols[jj]]
+                                    xn[l, a] = s
+                                for a in range(nc):
+                                    cs[i, a] = xn[l, a]
                             if m > 0:
                                 cs[i, nc + h] = tau
                                 cs[i, nc + lb + h] = tau
@@ -289,8 +310,12 @@ def _build():
                             to = li
                         elif to < -li:
                             to = -li
-                        for a in range(nx):
-                            xf[l, a] += b_old[i, a] * to
+                        if four:
+                            for a in range(4):
+                                xf[l, a] += b_old[i, a] * to
+                        else:
+                            for a in range(nx):
+                                xf[l, a] += b_old[i, a] * to
                         sat = sat or (to != raw_o)
                         if fmask[i]:
                             tau_out = to
@@ -307,12 +332,20 @@ def _build():
                             fr = fst
                         else:
                             fr = coul[i] * np.sign(fst)
-                        for a in range(nx):
-                            xf[l, a] -= b_tq[i, a] * fr
+                        if four:
+                            for a in range(4):
+                                xf[l, a] -= b_tq[i, a] * fr
+                        else:
+                            for a in range(nx):
+                                xf[l, a] -= b_tq[i, a] * fr
                         if stuck[i]:
                             xf[l, iv] = 0.0
-                    for a in range(nx):
-                        x[i, a] = xf[l, a]
+                    if four:
+                        for a in range(4):
+                            x[i, a] = xf[l, a]
+                    else:
+                        for a in range(nx):
+                            x[i, a] = xf[l, a]
 
                     if keep:
                         tr_u[i, k] = u
