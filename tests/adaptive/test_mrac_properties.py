@@ -1,0 +1,166 @@
+"""KneeMrac's freezes, signs and gains as properties on the linear knee (issue 16's survivors).
+
+The plant is the design model (2nd order, exact ZOH, whole-sample delay, no friction, no
+noise) with its current-to-torque gain scaled by β: an input-gain change, which every rule
+must answer by moving its gains the right way (θ* = θ₀/β for the Lyapunov law).
+"""
+
+import numpy as np
+import pytest
+
+from workbench.adaptive.laws import Robustness
+from workbench.adaptive.mrac import KneeMrac
+from workbench.control.lqg import report_lqg
+from workbench.params import retuned_build
+from workbench.sim import knee_plant, simulate
+
+P = retuned_build()
+DT = 1e-3
+
+
+def reference(n, amp=1e-3):
+    t = np.arange(n) * DT
+    return amp * np.sin(2 * np.pi * 4 * t) + 0.3 * amp * np.sin(2 * np.pi * 9 * t)
+
+
+def plant(betas, **kw):
+    ps = [P.replace(torque_per_amp_nm=P.torque_per_amp_nm * b, **kw) for b in betas]
+    return knee_plant(ps, order=2, friction=False, sensors=False, saturation=False)
+
+
+class Rec:
+    """Records θ before and after each step and the torque the step sent."""
+
+    def __init__(self, c):
+        self.c = c
+
+    def reset(self, n):
+        self.c.reset(n)
+        self.before, self.after, self.tau = [], [], []
+
+    def step(self, r, y):
+        self.before.append(self.c.theta.copy())
+        u = self.c.step(r, y)
+        self.after.append(self.c.theta.copy())
+        self.tau.append(u * self.c.gain)
+        return u
+
+
+def run(rule, betas, r, **kw):
+    c = Rec(KneeMrac(report_lqg(P), P, rule=rule, **kw))
+    simulate(plant(betas), c, r)
+    return c
+
+
+RULES = ["mit", "mit-normalised", "lyapunov"]
+
+
+@pytest.mark.parametrize("rule", ["mit", "mit-normalised"])
+def test_input_gain_moves_against_an_input_gain_change(rule):
+    # β = 1.5: the plant answers 1.5× too strongly, so K_b must come down; β = 0.6: up.
+    # Kills a sign flip of the rate (−γ e φ), of the error (y − y_m) and `rule == ...` swaps
+    # that select the wrong law.
+    c = run(rule, [1.5, 0.6], reference(2500))
+    theta = c.after[-1][:, 0]
+    assert theta[0] < 1.0 - 1e-3 and theta[1] > 1.0 + 1e-3, theta
+
+
+@pytest.mark.parametrize("rule", RULES)
+def test_still_reference_freezes_adaptation(rule):
+    # a reference whose RMS over the 0.25 s window stays below min_reference_m = 0.05 mm:
+    # no adaptation at all, even on a mismatched plant; ten times larger, it adapts
+    quiet = run(rule, [1.5], reference(800, amp=0.02e-3))
+    np.testing.assert_array_equal(np.array(quiet.after), 1.0)
+    moving = run(rule, [1.5], reference(800, amp=1e-3))
+    assert np.max(np.abs(np.array(moving.after) - 1.0)) > 1e-4
+
+
+@pytest.mark.parametrize("rule", ["mit", "lyapunov"])
+@pytest.mark.parametrize("freeze", [True, False])
+def test_saturated_torque_freezes_adaptation_only_when_asked(rule, freeze):
+    # the design's torque limit lowered to 0.2 N·m (the motion's peaks need ~0.4 N·m; ~45 % saturated): while the
+    # command is at the limit the gains must not move (MIT: in that sample; Lyapunov: the update
+    # made once that sample's error is known, one step later), unless freezing is switched off
+    p = P.replace(torque_limit_nm=0.2)
+    rob = Robustness(lower=0.2, upper=5.0, freeze_when_saturated=freeze)
+    c = Rec(KneeMrac(report_lqg(p), p, rule=rule, robustness=rob, gamma=None))
+    simulate(plant([1.5]), c, reference(1200))
+    before, after = np.array(c.before)[:, 0], np.array(c.after)[:, 0]
+    moved = np.any(after != before, axis=1)
+    # the torque sent is clipped to the limit; the unclipped command is at or beyond it
+    saturated = np.abs(np.array(c.tau)[:, 0]) >= p.torque_limit_nm * (1 - 1e-12)
+    if rule == "lyapunov":
+        saturated, moved = saturated[:-1], moved[1:]
+    assert saturated[300:].mean() > 0.1 and (~saturated[300:]).mean() > 0.1  # both kinds of samples
+    if freeze:
+        assert not np.any(moved[300:] & saturated[300:])
+        assert np.any(moved[300:] & ~saturated[300:])
+    else:
+        assert np.any(moved[300:] & saturated[300:])
+
+
+def test_normalised_mit_speed_stops_growing_with_the_amplitude_squared():
+    # plain MIT: e and y_m both scale with the amplitude A, so θ' ∝ A² (a 10× larger motion
+    # adapts 100× faster, the rule's instability); normalised θ' ∝ A²/(α + y_m²): at
+    # y_m ≫ √α = 0.2 mm it grows far less (Åström & Wittenmark sec. 5.3)
+    def step_size(rule, amp):
+        c = run(rule, [1.5], reference(400, amp=amp), min_reference_m=0.0, robustness=Robustness())
+        return abs(c.after[-1][0, 0] - 1.0)
+
+    plain = step_size("mit", 2e-3) / step_size("mit", 0.2e-3)
+    normalised = step_size("mit-normalised", 2e-3) / step_size("mit-normalised", 0.2e-3)
+    assert plain == pytest.approx(100.0, rel=0.05)
+    assert normalised < 0.2 * plain
+
+
+def test_kappa_ratio_is_within_the_gain_on_the_design_motion_and_counted_beyond():
+    # Γ_θ is scaled so that κ/κ* ≤ max(γ) while the motion stays within the design's 1 mm, 4 Hz
+    # amplitudes; at 4 mm a gain of 0.5 passes κ* and every such step is counted
+    for amp, expect_violations in ((1e-3 / 1.3, False), (4e-3, True)):
+        mrac = KneeMrac(report_lqg(P), P, rule="lyapunov", gamma=(0.5, 0.5), min_reference_m=0.0)
+        ratios = []
+
+        class R:
+            def reset(self, n):
+                mrac.reset(n)
+
+            def step(self, r, y):
+                u = mrac.step(r, y)
+                ratios.append(mrac.kappa_ratio[0])
+                return u
+
+        t = np.arange(1500) * DT
+        simulate(plant([1.0]), R(), amp * np.sin(2 * np.pi * 4 * t))
+        ratios = np.array(ratios)
+        assert mrac.certificate_violations[0] == np.sum(ratios >= 1)
+        if expect_violations:
+            assert mrac.certificate_violations[0] > 0
+        else:
+            assert np.max(ratios) <= 0.5 * 1.05 and np.max(ratios) > 0.05
+
+
+def test_feedback_gain_is_the_design_gain_times_the_adapted_factor():
+    lyap = KneeMrac(report_lqg(P), P, rule="lyapunov")
+    lyap.reset(2)
+    lyap.theta[:] = [[1.0, 0.5, 2.0], [0.8, 1.0, 1.0]]
+    k = report_lqg(P).K[0]
+    np.testing.assert_allclose(lyap.feedback_gain, [[0.5 * k[0], 2.0 * k[1]], [k[0], k[1]]], rtol=1e-15)
+    np.testing.assert_array_equal(lyap.adapted_gain, [1.0, 0.8])
+    mit = KneeMrac(report_lqg(P), P, rule="mit")
+    mit.reset(1)
+    mit.theta[:] = 0.7
+    np.testing.assert_allclose(mit.feedback_gain, [0.7 * k], rtol=1e-15)
+
+
+@pytest.mark.parametrize("rule", RULES)
+def test_matched_plant_at_theta0_is_lqg_kf(rule):
+    # β = 1 and θ = θ₀: nothing to adapt (the error is zero up to rounding), and the torque is
+    # lqg_kf's on the same plant
+    from workbench.control.lqg_kf import lqg_kf
+
+    r = reference(600)
+    c = Rec(KneeMrac(report_lqg(P), P, rule=rule))
+    res = simulate(plant([1.0]), c, r)
+    ref = simulate(plant([1.0]), lqg_kf(P), r)
+    np.testing.assert_allclose(res.torque_nm, ref.torque_nm, atol=1e-9 * np.max(np.abs(ref.torque_nm)))
+    assert np.max(np.abs(np.array(c.after) - 1.0)) < 1e-6

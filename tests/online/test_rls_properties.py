@@ -1,0 +1,162 @@
+"""RlsBank against a plain covariance-form reference, branch by branch (issue 16's survivors).
+
+The reference below is the textbook covariance-form RLS (no square root, no folding of the
+time update into Potter's step): time update P̃ by the scheme's rule from the module
+docstring, then K = P̃φ/(φᵀP̃φ + σ²), θ += K e, P = P̃ − K φᵀP̃.
+"""
+
+import numpy as np
+import pytest
+
+from workbench.online.rls import Rls, RlsBank
+
+N = 3
+THETA = np.array([0.7, -1.3, 2.0])
+
+
+def reference(scheme, phis, ys, *, lam, s2, p0, theta0, max_trace=np.inf, floor=0.0, q=None):
+    p, th = np.array(p0, dtype=float), np.array(theta0, dtype=float)
+    for phi, y in zip(phis, ys):
+        r = phi @ p @ phi
+        if scheme == "exponential":
+            pt = p / lam
+        elif scheme == "bounded":
+            pt = p / np.clip(np.trace(p) / max_trace, lam, 1.0)
+        elif scheme == "directional":
+            discount = r / s2 > floor and np.trace(p) < max_trace
+            pt = p + (1 - lam) / lam * np.outer(p @ phi, p @ phi) / r if discount else p
+        elif scheme == "kalman":
+            pt = p + q
+        else:
+            pt = p
+        k = pt @ phi / (phi @ pt @ phi + s2)
+        th = th + k * (y - phi @ th)
+        p = pt - np.outer(k, phi @ pt)
+    return th, p
+
+
+def data(n, seed, scale=1.0):
+    rng = np.random.default_rng(seed)
+    x = scale * rng.standard_normal((n, N))
+    return x, x @ THETA + 0.05 * scale * rng.standard_normal(n)
+
+
+@pytest.mark.parametrize("s2", [1.0, 0.04])
+def test_mixed_bank_above_and_below_the_directional_floor(s2):
+    # one bank, three estimators taking different branches in the same samples: a regressor
+    # well above the floor (discounted), one far below it (r/σ² ~ 1e-8: not discounted), and
+    # φ = 0 (no information: nothing changes, no division by zero). Each must equal the
+    # reference run alone. Kills the per-estimator discount β·a/r → β·a·r, g = 1 + β·a → 1 − β·a,
+    # the apply mask's comparison, and the σ² ≠ 1 root.
+    mu, p0, floor = 0.9, 2.0, 1e-4
+    x, y = data(60, seed=4)
+    scales = np.array([1.0, 1e-4 * np.sqrt(s2), 0.0])
+    bank = RlsBank(3, N, scheme="directional", forgetting=mu, initial_covariance=p0, noise_variance=s2,
+                   max_trace=1e9, directional_floor=floor, theta0=np.array([0.1, 0.2, 0.3]))
+    for k in range(len(y)):
+        bank.update(x[k][None, :] * scales[:, None], y[k] * scales)
+    for i, sc in enumerate(scales):
+        th, p = reference("directional", x * sc, y * sc, lam=mu, s2=s2, p0=p0 * np.eye(N),
+                          theta0=[0.1, 0.2, 0.3], max_trace=1e9, floor=floor)
+        np.testing.assert_allclose(bank.theta[i], th, rtol=1e-9, atol=1e-12)
+        np.testing.assert_allclose(bank.covariance[i], p, rtol=1e-8, atol=1e-14)
+    np.testing.assert_array_equal(bank.theta[2], [0.1, 0.2, 0.3])  # φ = 0 moved nothing
+    np.testing.assert_allclose(bank.covariance[2], p0 * np.eye(N), rtol=1e-15)
+
+
+def test_default_directional_floor_is_a_hundredth_of_one_minus_mu():
+    # documented default: floor = 0.01·(1 − μ). A sample at twice the floor is discounted
+    # (φᵀP̃φ = r/μ after the time update), one at half of it is not (a floor 200× too large
+    # or too small fails one of the two)
+    mu, p0 = 0.99, 1.0
+    floor = 0.01 * (1 - mu)
+    for factor, discounted in ((2.0, True), (0.5, False)):
+        b = RlsBank(1, 1, scheme="directional", forgetting=mu, initial_covariance=p0, max_trace=10.0)
+        assert b.directional_floor == pytest.approx(floor, rel=1e-12)
+        phi = np.sqrt(factor * floor / p0)
+        b.update(np.array([[phi]]), np.array([0.0]))
+        pt = p0 / mu if discounted else p0
+        assert b.covariance[0, 0, 0] == pytest.approx(pt - pt**2 * phi**2 / (pt * phi**2 + 1.0), rel=1e-12)
+
+
+@pytest.mark.parametrize("scheme, options", [
+    ("exponential", dict(forgetting=0.95)), ("none", {}), ("bounded", dict(forgetting=0.95, max_trace=10.0)),
+    ("directional", dict(forgetting=0.95, max_trace=1e9)), ("kalman", dict(process_noise=1e-3)),
+])
+def test_zero_regressor_changes_no_estimate_and_stays_finite(scheme, options):
+    # φ = 0 carries no information: θ stays, the error is y, the covariance takes only its time
+    # update (exponential P/λ, kalman P + Q, the others P); nothing divides by zero
+    b = RlsBank(2, N, scheme=scheme, initial_covariance=1.0, theta0=THETA, **options)
+    e = b.update(np.zeros((2, N)), np.array([1.5, -0.5]))
+    np.testing.assert_array_equal(e, [1.5, -0.5])
+    np.testing.assert_array_equal(b.theta, np.tile(THETA, (2, 1)))
+    # (bounded: trace P = 3 < max_trace = 10, so λₖ = clip(0.3, λ, 1) = λ: exponential)
+    grow = {"exponential": 1 / 0.95, "bounded": 1 / 0.95, "kalman": 1.0 + 1e-3}.get(scheme, 1.0)
+    np.testing.assert_allclose(b.covariance, np.tile(grow * np.eye(N), (2, 1, 1)), rtol=1e-12)
+
+
+@pytest.mark.parametrize("scheme", ["exponential", "none", "kalman", "directional"])
+def test_bank_with_noise_variance_and_prior_equals_reference(scheme):
+    # σ² ≠ 1 and a prior θ₀ per estimator; for exponential/none the reference is also the batch
+    # weighted least squares argmin Σ λ^(N−k) e²/σ² + λ^N (θ−θ₀)ᵀP₀⁻¹(θ−θ₀)
+    lam, s2, p0 = 0.97, 0.25, 5.0
+    x, y = data(120, seed=7)
+    theta0 = np.array([[1.0, 0.0, -1.0], [0.0, 0.5, 0.0]])
+    opts = dict(noise_variance=s2, initial_covariance=p0, theta0=theta0)
+    if scheme in ("exponential", "directional"):
+        opts["forgetting"] = lam
+    if scheme == "directional":
+        opts.update(max_trace=1e9, directional_floor=0.0)
+    if scheme == "kalman":
+        opts["process_noise"] = np.diag([1e-3, 0.0, 1e-4])
+    bank = RlsBank(2, N, scheme=scheme, **opts)
+    x2 = np.stack([x, 2 * x[::-1]], axis=1)
+    y2 = np.stack([y, 2 * (x[::-1] @ THETA)], axis=1)
+    for k in range(len(y)):
+        bank.update(x2[k], y2[k])
+    lam_ref = lam if scheme in ("exponential", "directional") else 1.0
+    for i in range(2):
+        th, p = reference(scheme, x2[:, i], y2[:, i], lam=lam_ref, s2=s2, p0=p0 * np.eye(N), theta0=theta0[i],
+                          q=opts.get("process_noise"))
+        np.testing.assert_allclose(bank.theta[i], th, rtol=1e-9, atol=1e-11)
+        np.testing.assert_allclose(bank.covariance[i], p, rtol=1e-8, atol=1e-14)
+        if scheme in ("exponential", "none"):
+            w = lam_ref ** (len(y) - 1 - np.arange(len(y))) / s2
+            info = (x2[:, i] * w[:, None]).T @ x2[:, i] + lam_ref ** len(y) / p0 * np.eye(N)
+            rhs = (x2[:, i] * w[:, None]).T @ y2[:, i] + lam_ref ** len(y) / p0 * theta0[i]
+            np.testing.assert_allclose(bank.theta[i], np.linalg.solve(info, rhs), rtol=1e-9, atol=1e-11)
+
+
+def test_bounded_trace_update_equals_reference_at_the_bound():
+    # excitation that fades: the trace climbs to the bound and stays there, where λₖ =
+    # trace P / max_trace is set by the carried-along trace; the run is shorter than the
+    # 256-sample refresh, so a wrong carried trace (g²·g²/d → g²/g²/d) shows in P and θ
+    lam, max_trace = 0.9, 6.0
+    x, y = data(200, seed=9)
+    fade = np.where(np.arange(200) < 40, 1.0, 0.02)
+    x, y = x * fade[:, None], y * fade
+    b = Rls(N, scheme="bounded", forgetting=lam, initial_covariance=1.0, max_trace=max_trace)
+    traces = []
+    for k in range(len(y)):
+        b.update(x[k], y[k])
+        traces.append(b.covariance_trace)
+    th, p = reference("bounded", x, y, lam=lam, s2=1.0, p0=np.eye(N), theta0=np.zeros(N), max_trace=max_trace)
+    np.testing.assert_allclose(b.theta, th, rtol=1e-9, atol=1e-12)
+    np.testing.assert_allclose(b.covariance, p, rtol=1e-8)
+    assert max(traces) <= max_trace * (1 + 1e-9)
+    assert max(traces) > 0.9 * max_trace  # the bound was reached: the λₖ branch ran
+
+
+def test_directional_stops_discounting_at_max_trace():
+    # a regressor that shrinks slowly keeps r/σ² above the floor, so only the trace guard stops P
+    # from growing: it stays within the bound plus the 16 discounts allowed between checks
+    mu, p0 = 0.95, 1.0
+    b = Rls(2, scheme="directional", forgetting=mu, initial_covariance=p0, directional_floor=0.0)
+    free = Rls(2, scheme="directional", forgetting=mu, initial_covariance=p0, directional_floor=0.0, max_trace=1e12)
+    rng = np.random.default_rng(3)
+    for k in range(600):
+        phi = 0.995**k * np.array([1.0, 0.3 * rng.standard_normal()])
+        b.update(phi, 0.0)
+        free.update(phi, 0.0)
+    assert b.covariance_trace <= 2 * p0 * (1 / mu) ** 16
+    assert free.covariance_trace > 4 * b.covariance_trace  # without the guard it winds up

@@ -1,0 +1,98 @@
+"""Mutation testing of one numerical core module against its own tests (mutmut 3).
+
+Usage (from the repository root; slow, not in CI: run before a change to a core module lands)::
+
+    python tools/mutation.py workbench/control/lqg.py            # its own tests, from TESTS below
+    python tools/mutation.py workbench/online/rls.py tests/online/test_rls.py --max-children 2
+
+The working tree (tracked and untracked, not ignored files) is copied to a scratch directory,
+whose ``[tool.mutmut]`` section is narrowed to the one module and its tests; mutmut runs there,
+so the checkout is never touched. Prints the kill rate and the surviving mutants
+(``--keep DIR`` keeps the scratch copy: ``cd DIR && mutmut show NAME``).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import re
+import shutil
+import subprocess
+import sys
+import tempfile
+from pathlib import Path
+
+#: Each core module's own fast tests (the mutants are run against these only).
+TESTS = {
+    "workbench/control/lqg.py": ["tests/control/test_lqg.py", "tests/control/test_lqg_delay.py",
+                                 "tests/control/test_lqg_kf.py", "tests/control/test_lqg_properties.py"],
+    "workbench/control/lqg_kf.py": ["tests/control/test_lqg_kf.py", "tests/control/test_lqg_properties.py"],
+    "workbench/adaptive/laws.py": ["tests/adaptive/test_laws.py", "tests/adaptive/test_mrac.py",
+                                   "tests/adaptive/test_mrac_properties.py"],
+    "workbench/adaptive/mrac.py": ["tests/adaptive/test_mrac.py", "tests/adaptive/test_lyapunov.py",
+                                   "tests/adaptive/test_mrac_properties.py"],
+    "workbench/online/rls.py": ["tests/online/test_rls.py", "tests/online/test_rls_properties.py"],
+    "workbench/online/iv.py": ["tests/online/test_iv.py", "tests/online/test_iv_properties.py"],
+    "workbench/ident/sopdt.py": ["tests/ident/test_sopdt.py", "tests/ident/test_sopdt_properties.py"],
+    "workbench/ident/arx.py": ["tests/ident/test_arx.py", "tests/ident/test_arx_properties.py"],
+}
+
+
+def _copy_tree(root: Path, dest: Path) -> None:
+    files = subprocess.run(["git", "ls-files", "-co", "--exclude-standard", "-z"], cwd=root, check=True,
+                           capture_output=True).stdout.decode().split("\0")
+    for f in filter(None, files):
+        src = root / f
+        if src.is_file():
+            (dest / f).parent.mkdir(parents=True, exist_ok=True)
+            shutil.copy2(src, dest / f)
+
+
+def _narrow_config(pyproject: Path, module: str, tests: list[str]) -> None:
+    text = pyproject.read_text()
+    text = re.sub(r"\n\[tool\.mutmut\]\n(?:(?!\n\[).)*", "", text, flags=re.S)
+    copy = ["workbench", "datasets", "docs", "experiments", "benchmarks"]
+    text += ("\n[tool.mutmut]\n"
+             f"source_paths = {json.dumps([module])}\n"
+             f"pytest_add_cli_args_test_selection = {json.dumps(tests)}\n"
+             'pytest_add_cli_args = ["-p", "no:cacheprovider"]\n'
+             f"also_copy = {json.dumps(copy)}\n")
+    pyproject.write_text(text)
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("module", help="path of the module to mutate, e.g. workbench/online/rls.py")
+    ap.add_argument("tests", nargs="*", help="test files (default: the module's entry in TESTS)")
+    ap.add_argument("--max-children", type=int, default=2)
+    ap.add_argument("--keep", type=Path, help="scratch directory to use and keep (default: a temporary one)")
+    a = ap.parse_args(argv)
+    root = Path(subprocess.run(["git", "rev-parse", "--show-toplevel"], check=True, capture_output=True,
+                               text=True).stdout.strip())
+    tests = a.tests or TESTS.get(a.module)
+    if not tests:
+        ap.error(f"no tests known for {a.module}; name them")
+    tests = [t for t in tests if (root / t).exists()]
+    work = a.keep or Path(tempfile.mkdtemp(prefix="mutation-"))
+    if work.exists() and any(work.iterdir()):
+        shutil.rmtree(work)
+    work.mkdir(parents=True, exist_ok=True)
+    _copy_tree(root, work)
+    _narrow_config(work / "pyproject.toml", a.module, tests)
+    subprocess.run(["mutmut", "run", "--max-children", str(a.max_children)], cwd=work, check=False,
+                   stdout=subprocess.DEVNULL)
+    subprocess.run(["mutmut", "export-cicd-stats"], cwd=work, check=True, stdout=subprocess.DEVNULL)
+    stats = json.loads((work / "mutants" / "mutmut-cicd-stats.json").read_text())
+    survivors = subprocess.run(["mutmut", "results"], cwd=work, capture_output=True, text=True).stdout
+    checked = stats["killed"] + stats["survived"]
+    print(f"{a.module}: {stats['killed']}/{checked} killed ({100 * stats['killed'] / max(checked, 1):.0f} %); "
+          f"{json.dumps({k: v for k, v in stats.items() if k not in ('killed', 'survived')})}")
+    print(survivors, end="")
+    print(f"scratch copy: {work}" if a.keep else "", end="\n" if a.keep else "")
+    if not a.keep:
+        shutil.rmtree(work, ignore_errors=True)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
