@@ -211,3 +211,15 @@ def test_fused_controller_reads_the_encoder_column():
         ua, ub = a.step(np.zeros(1), y), b.step(np.zeros(1), y[:, ::-1])
     np.testing.assert_allclose(ua, ub, rtol=1e-12)
     assert abs(ua[0]) > 0
+
+
+def test_report_lqg_from_reduced_params_and_its_recorded_weights():
+    # the retuned build's reduced model gives the same design as the build itself, and the design
+    # records the weights it was computed with (the report's), by name
+    p = retuned_build()
+    a, b = report_lqg(p), report_lqg(reduce(p))
+    np.testing.assert_array_equal(a.K, b.K)
+    np.testing.assert_array_equal(a.L, b.L)
+    assert set(a.weights) == set(REPORT_WEIGHTS)
+    for k, v in REPORT_WEIGHTS.items():
+        np.testing.assert_array_equal(a.weights[k], v)

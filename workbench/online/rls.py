@@ -211,7 +211,6 @@ class RlsBank:
         self._g_dir3 = self._g_dir**3
         self._beta_num = self._g_dir - 1.0
         self.forgetting_inv = 1.0 / self.forgetting
-        self._grow_factor = (1.0 - self.forgetting) / self.forgetting
         self._floor_s2 = self.directional_floor * self.noise_variance
         self._room = np.ones(b, dtype=bool)
 
