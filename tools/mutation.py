@@ -9,6 +9,10 @@ The working tree (tracked and untracked, not ignored files) is copied to a scrat
 whose ``[tool.mutmut]`` section is narrowed to the one module and its tests; mutmut runs there,
 so the checkout is never touched. Prints the kill rate and the surviving mutants
 (``--keep DIR`` keeps the scratch copy: ``cd DIR && mutmut show NAME``).
+
+After adding tests, ``--survivors DIR`` re-tests only the survivors of an earlier ``--keep DIR`` run
+against the current tests (copied in afresh): mutants killed before stay killed, so this gives the
+new kill rate in a fraction of the time.
 """
 
 from __future__ import annotations
@@ -66,6 +70,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("tests", nargs="*", help="test files (default: the module's entry in TESTS)")
     ap.add_argument("--max-children", type=int, default=2)
     ap.add_argument("--keep", type=Path, help="scratch directory to use and keep (default: a temporary one)")
+    ap.add_argument("--survivors", type=Path, help="re-test the survivors of an earlier --keep run in this directory")
     a = ap.parse_args(argv)
     root = Path(subprocess.run(["git", "rev-parse", "--show-toplevel"], check=True, capture_output=True,
                                text=True).stdout.strip())
@@ -73,14 +78,28 @@ def main(argv: list[str] | None = None) -> int:
     if not tests:
         ap.error(f"no tests known for {a.module}; name them")
     tests = [t for t in tests if (root / t).exists()]
-    work = a.keep or Path(tempfile.mkdtemp(prefix="mutation-"))
-    if work.exists() and any(work.iterdir()):
-        shutil.rmtree(work)
-    work.mkdir(parents=True, exist_ok=True)
-    _copy_tree(root, work)
-    _narrow_config(work / "pyproject.toml", a.module, tests)
-    subprocess.run(["mutmut", "run", "--max-children", str(a.max_children)], cwd=work, check=False,
-                   stdout=subprocess.DEVNULL)
+    if a.survivors:
+        work = a.keep = a.survivors
+        for t in tests:  # the tests as they are now; the mutated tree stays
+            (work / t).parent.mkdir(parents=True, exist_ok=True)
+            shutil.copy2(root / t, work / t)
+        _narrow_config(work / "pyproject.toml", a.module, tests)
+        names = [ln.split(":")[0].strip() for ln in subprocess.run(["mutmut", "results"], cwd=work, capture_output=True,
+                                                                    text=True).stdout.splitlines()
+                 if ln.strip().endswith(": survived")]
+        (work / "mutants" / "mutmut-stats.json").unlink(missing_ok=True)  # re-collect which tests cover what
+        if names:
+            subprocess.run(["mutmut", "run", "--max-children", str(a.max_children), *names], cwd=work, check=False,
+                           stdout=subprocess.DEVNULL)
+    else:
+        work = a.keep or Path(tempfile.mkdtemp(prefix="mutation-"))
+        if work.exists() and any(work.iterdir()):
+            shutil.rmtree(work)
+        work.mkdir(parents=True, exist_ok=True)
+        _copy_tree(root, work)
+        _narrow_config(work / "pyproject.toml", a.module, tests)
+        subprocess.run(["mutmut", "run", "--max-children", str(a.max_children)], cwd=work, check=False,
+                       stdout=subprocess.DEVNULL)
     subprocess.run(["mutmut", "export-cicd-stats"], cwd=work, check=True, stdout=subprocess.DEVNULL)
     stats = json.loads((work / "mutants" / "mutmut-cicd-stats.json").read_text())
     survivors = subprocess.run(["mutmut", "results"], cwd=work, capture_output=True, text=True).stdout

@@ -164,3 +164,31 @@ def test_matched_plant_at_theta0_is_lqg_kf(rule):
     ref = simulate(plant([1.0]), lqg_kf(P), r)
     np.testing.assert_allclose(res.torque_nm, ref.torque_nm, atol=1e-9 * np.max(np.abs(ref.torque_nm)))
     assert np.max(np.abs(np.array(c.after) - 1.0)) < 1e-6
+
+
+@pytest.mark.parametrize("rule, lag", [("mit", 0), ("lyapunov", 1)])
+def test_adaptation_starts_when_the_reference_rms_passes_the_threshold(rule, lag):
+    # excitation check: running mean of r² with weight 1/W, W = 0.25 s / 1 ms = 250 samples.
+    # A step to 0.1 mm gives r̄²[k] = A²(1 − (1 − 1/W)^(k+1)), which passes (0.05 mm)² = A²/4
+    # once (1 − 1/W)^(k+1) < 3/4: k + 1 = ⌈ln 0.75 / ln(1 − 1/250)⌉ = 72. The MIT rule adapts
+    # from that step on, the Lyapunov law one step later (its update uses the previous freeze).
+    c = run(rule, [1.5], np.full(300, 0.1e-3))
+    moved = np.any(np.array(c.after)[:, 0] != np.array(c.before)[:, 0], axis=1)
+    first = int(np.ceil(np.log(0.75) / np.log(1 - 1 / 250))) - 1 + lag
+    assert not moved[:first].any()
+    assert moved[first]
+
+
+def test_lyapunov_value_against_its_definition():
+    # V = eᵀPe + Σ (θ − θ*)²/Γ_θ; right after reset e = 0, so V is the parameter term alone
+    mrac = KneeMrac(report_lqg(P), P, rule="lyapunov")
+    mrac.reset(2)
+    mrac.theta[:] = [[1.2, 0.9, 1.0], [1.0, 1.0, 1.0]]
+    g = mrac.gamma_theta
+    np.testing.assert_allclose(mrac.lyapunov_value(), [0.04 / g[0] + 0.01 / g[1], 0.0], rtol=1e-12)
+    star = np.array([1.1, 1.0, 0.5])
+    np.testing.assert_allclose(mrac.lyapunov_value(star),
+                               [(0.01 / g[0] + 0.01 / g[1] + 0.25 / g[2]), (0.01 / g[0] + 0.25 / g[2])], rtol=1e-12)
+    mrac.e = np.array([[1e-3, 0.0], [0.0, 2e-2]])  # the error term: eᵀPe
+    np.testing.assert_allclose(mrac.lyapunov_value(np.ones(3)) - np.sum((mrac.theta - 1) ** 2 / g, axis=1),
+                               [1e-6 * mrac.p[0, 0], 4e-4 * mrac.p[1, 1]], rtol=1e-12)
