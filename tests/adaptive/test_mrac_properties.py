@@ -153,15 +153,20 @@ def test_feedback_gain_is_the_design_gain_times_the_adapted_factor():
 
 
 @pytest.mark.parametrize("rule", RULES)
-def test_matched_plant_at_theta0_is_lqg_kf(rule):
+@pytest.mark.parametrize("dt_s, sigma_w", [(1e-3, None), (2e-3, 2e-3)])
+def test_matched_plant_at_theta0_is_lqg_kf(rule, dt_s, sigma_w):
     # β = 1 and θ = θ₀: nothing to adapt (the error is zero up to rounding), and the torque is
-    # lqg_kf's on the same plant
-    from workbench.control.lqg_kf import lqg_kf
+    # lqg_kf's on the same plant, at the same sample time and process noise (so both reach
+    # the filter design)
+    from workbench.control.lqg_kf import DEFAULT_PROCESS_TORQUE_NM, lqg_kf
 
-    r = reference(600)
-    c = Rec(KneeMrac(report_lqg(P), P, rule=rule))
-    res = simulate(plant([1.0]), c, r)
-    ref = simulate(plant([1.0]), lqg_kf(P), r)
+    sigma_w = DEFAULT_PROCESS_TORQUE_NM if sigma_w is None else sigma_w
+    p = P.replace(delay_s=8e-3)  # a whole number of samples at both sample times
+    r = reference(int(0.6 / dt_s))
+    c = Rec(KneeMrac(report_lqg(p), p, rule=rule, dt_s=dt_s, process_torque_nm=sigma_w))
+    lin = dict(order=2, friction=False, sensors=False, saturation=False, dt_s=dt_s)
+    res = simulate(knee_plant([p], **lin), c, r)
+    ref = simulate(knee_plant([p], **lin), lqg_kf(p, dt_s=dt_s, process_torque_nm=sigma_w), r)
     np.testing.assert_allclose(res.torque_nm, ref.torque_nm, atol=1e-9 * np.max(np.abs(ref.torque_nm)))
     assert np.max(np.abs(np.array(c.after) - 1.0)) < 1e-6
 
@@ -192,3 +197,80 @@ def test_lyapunov_value_against_its_definition():
     mrac.e = np.array([[1e-3, 0.0], [0.0, 2e-2]])  # the error term: eᵀPe
     np.testing.assert_allclose(mrac.lyapunov_value(np.ones(3)) - np.sum((mrac.theta - 1) ** 2 / g, axis=1),
                                [1e-6 * mrac.p[0, 0], 4e-4 * mrac.p[1, 1]], rtol=1e-12)
+
+
+@pytest.mark.parametrize("rule", RULES)
+def test_adapted_gains_scale_the_command(rule):
+    # from rest (x̂ = 0, nothing in flight) the lqg_kf command is Kdc·r; the MIT rules send
+    # K_b·Kdc·r, the Lyapunov law θ_b·Kdc·r (its feedforward gain); limited to the torque limit
+    mrac = KneeMrac(report_lqg(P), P, rule=rule)
+    mrac.reset(3)
+    mrac.theta[:, 0] = [0.5, 2.0, 1.0]
+    r = np.array([1e-4, 1e-4, 1.0])
+    u = mrac.step(r, np.zeros((3, 2)))
+    kdc = report_lqg(P).Kdc
+    np.testing.assert_allclose(u * P.torque_per_amp_nm, [0.5 * kdc * 1e-4, 2.0 * kdc * 1e-4, P.torque_limit_nm],
+                               rtol=1e-12)
+
+
+@pytest.mark.parametrize("rule", ["mit", "lyapunov"])
+def test_first_order_mras_first_step_is_its_law(rule):
+    # Åström & Wittenmark sec. 5.3: the Lyapunov rule θ1' = −γ u_c e, θ2' = γ y e acts from the
+    # first sample; the MIT rule's sensitivities are u_c and y filtered by a_m/(p + a_m), which
+    # start at 0, so its first step does not move θ (kills a swapped `rule == "mit"`)
+    from workbench.adaptive.mrac import FirstOrderMrac
+
+    gamma, dt = 2.0, 0.01
+    c = FirstOrderMrac(a_m=2.0, b_m=2.0, dt_s=dt, gamma=gamma, rule=rule, theta0=(0.3, 0.1))
+    c.reset(1)
+    u = c.step(np.array([1.0]), np.array([[0.5]]))
+    assert u[0] == pytest.approx(0.3 * 1.0 - 0.1 * 0.5)  # u = θ1 u_c − θ2 y
+    e = 0.5  # y − y_m, y_m = 0 at rest
+    expected = [0.3 - dt * gamma * e * 1.0, 0.1 + dt * gamma * e * 0.5] if rule == "lyapunov" else [0.3, 0.1]
+    np.testing.assert_allclose(c.theta[0], expected, rtol=1e-12)
+
+
+def test_certificate_bound_kappa_star_makes_m_singular():
+    # ΔV = −ξᵀM(κ)ξ, M(κ) = diag(Q, p) − κ h hᵀ, h = (A_mᵀPΓ, p), p = ΓᵀPΓ: M ≻ 0 below κ*,
+    # singular at κ* (the module docstring's derivation); checked by eigenvalues, not the formula
+    mrac = KneeMrac(report_lqg(P), P)
+    assert mrac.rule == "lyapunov"  # the default rule
+    pg = mrac.p @ mrac.gam
+    h = np.concatenate([mrac.a_m.T @ pg, [mrac.gam @ pg]])
+    d = np.zeros((3, 3))
+    d[:2, :2], d[2, 2] = mrac.q, mrac.gam @ pg
+
+    def min_eig(kappa):
+        return np.min(np.linalg.eigvalsh(d - kappa * np.outer(h, h)))
+
+    k = mrac.kappa_max
+    assert min_eig(0.999 * k) > 0 > min_eig(1.001 * k)
+    assert abs(min_eig(k)) < 1e-9 * np.max(np.abs(d))
+
+
+@pytest.mark.parametrize("gamma, expected", [((0.6, 0.0), 0.2), ((0.0, 0.6), 0.4)])
+def test_kappa_ratio_is_calibrated_on_the_design_motion(gamma, expected):
+    # Γ_θ = κ*·diag(γ_b, γ_a, γ_a)/s²/3 with s the amplitudes of φ on the nominal loop for a
+    # 1 mm, 4 Hz reference. Feedforward alone: κ/κ* = γ_b r²/(1 mm)²/3, peak γ_b/3 = 0.2. State
+    # feedback alone: γ_a (z₁²/s₁² + z₂²/s₂²)/3 with z₁, z₂ in quadrature, ≈ γ_a·1/3 throughout,
+    # and it peaks at 2γ_a/3 only if both peaked together: between 0.2 and 0.4 (tolerance 5 %)
+    mrac = KneeMrac(report_lqg(P), P, rule="lyapunov", gamma=gamma, min_reference_m=0.0)
+    ratios = []
+
+    class R:
+        def reset(self, n):
+            mrac.reset(n)
+
+        def step(self, r, y):
+            u = mrac.step(r, y)
+            ratios.append(mrac.kappa_ratio[0])
+            return u
+
+    t = np.arange(2000) * DT
+    simulate(plant([1.0]), R(), 1e-3 * np.sin(2 * np.pi * 4 * t))
+    peak = np.max(ratios[1000:])
+    if gamma[1] == 0.0:
+        assert peak == pytest.approx(expected, rel=1e-3)
+    else:
+        assert 0.2 * 0.95 < peak < expected * 1.05
+        assert np.min(ratios[1000:]) > 0.2 * 0.5  # quadrature: never near zero
