@@ -41,6 +41,12 @@ TESTS = {
     "workbench/ident/arx.py": ["tests/ident/test_arx.py", "tests/ident/test_arx_properties.py"],
 }
 
+#: Tests left out of the mutation runs for their time (seconds each); ``-k`` expressions.
+SLOW = {
+    "workbench/online/rls.py": "not long_poorly_excited",
+    "workbench/online/iv.py": "not cli_tracks and not candidate_walks",
+}
+
 
 def _copy_tree(root: Path, dest: Path) -> None:
     files = subprocess.run(["git", "ls-files", "-co", "--exclude-standard", "-z"], cwd=root, check=True,
@@ -52,14 +58,14 @@ def _copy_tree(root: Path, dest: Path) -> None:
             shutil.copy2(src, dest / f)
 
 
-def _narrow_config(pyproject: Path, module: str, tests: list[str]) -> None:
+def _narrow_config(pyproject: Path, module: str, tests: list[str], select: str | None) -> None:
     text = pyproject.read_text()
     text = re.sub(r"\n\[tool\.mutmut\]\n(?:(?!\n\[).)*", "", text, flags=re.S)
     copy = ["workbench", "datasets", "docs", "experiments", "benchmarks"]
     text += ("\n[tool.mutmut]\n"
              f"source_paths = {json.dumps([module])}\n"
              f"pytest_add_cli_args_test_selection = {json.dumps(tests)}\n"
-             'pytest_add_cli_args = ["-p", "no:cacheprovider"]\n'
+             f"pytest_add_cli_args = {json.dumps(['-p', 'no:cacheprovider'] + (['-k', select] if select else []))}\n"
              f"also_copy = {json.dumps(copy)}\n")
     pyproject.write_text(text)
 
@@ -69,6 +75,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("module", help="path of the module to mutate, e.g. workbench/online/rls.py")
     ap.add_argument("tests", nargs="*", help="test files (default: the module's entry in TESTS)")
     ap.add_argument("--max-children", type=int, default=2)
+    ap.add_argument("-k", dest="select", help="pytest -k expression (default: SLOW's entry for the module)")
     ap.add_argument("--keep", type=Path, help="scratch directory to use and keep (default: a temporary one)")
     ap.add_argument("--survivors", type=Path, help="re-test the survivors of an earlier --keep run in this directory")
     a = ap.parse_args(argv)
@@ -83,7 +90,7 @@ def main(argv: list[str] | None = None) -> int:
         for t in tests:  # the tests as they are now; the mutated tree stays
             (work / t).parent.mkdir(parents=True, exist_ok=True)
             shutil.copy2(root / t, work / t)
-        _narrow_config(work / "pyproject.toml", a.module, tests)
+        _narrow_config(work / "pyproject.toml", a.module, tests, a.select or SLOW.get(a.module))
         names = [ln.split(":")[0].strip() for ln in subprocess.run(["mutmut", "results"], cwd=work, capture_output=True,
                                                                     text=True).stdout.splitlines()
                  if ln.strip().endswith(": survived")]
@@ -97,7 +104,7 @@ def main(argv: list[str] | None = None) -> int:
             shutil.rmtree(work)
         work.mkdir(parents=True, exist_ok=True)
         _copy_tree(root, work)
-        _narrow_config(work / "pyproject.toml", a.module, tests)
+        _narrow_config(work / "pyproject.toml", a.module, tests, a.select or SLOW.get(a.module))
         subprocess.run(["mutmut", "run", "--max-children", str(a.max_children)], cwd=work, check=False,
                        stdout=subprocess.DEVNULL)
     subprocess.run(["mutmut", "export-cicd-stats"], cwd=work, check=True, stdout=subprocess.DEVNULL)

@@ -204,13 +204,13 @@ def test_adapted_gains_scale_the_command(rule):
     # from rest (x̂ = 0, nothing in flight) the lqg_kf command is Kdc·r; the MIT rules send
     # K_b·Kdc·r, the Lyapunov law θ_b·Kdc·r (its feedforward gain); limited to the torque limit
     mrac = KneeMrac(report_lqg(P), P, rule=rule)
-    mrac.reset(3)
-    mrac.theta[:, 0] = [0.5, 2.0, 1.0]
-    r = np.array([1e-4, 1e-4, 1.0])
-    u = mrac.step(r, np.zeros((3, 2)))
+    mrac.reset(4)
+    mrac.theta[:, 0] = [0.5, 2.0, 1.0, 1.0]
+    r = np.array([1e-4, 1e-4, 1.0, -1.0])
+    u = mrac.step(r, np.zeros((4, 2)))
     kdc = report_lqg(P).Kdc
-    np.testing.assert_allclose(u * P.torque_per_amp_nm, [0.5 * kdc * 1e-4, 2.0 * kdc * 1e-4, P.torque_limit_nm],
-                               rtol=1e-12)
+    lim = P.torque_limit_nm
+    np.testing.assert_allclose(u * P.torque_per_amp_nm, [0.5 * kdc * 1e-4, 2.0 * kdc * 1e-4, lim, -lim], rtol=1e-12)
 
 
 @pytest.mark.parametrize("rule", ["mit", "lyapunov"])
@@ -228,6 +228,11 @@ def test_first_order_mras_first_step_is_its_law(rule):
     e = 0.5  # y − y_m, y_m = 0 at rest
     expected = [0.3 - dt * gamma * e * 1.0, 0.1 + dt * gamma * e * 0.5] if rule == "lyapunov" else [0.3, 0.1]
     np.testing.assert_allclose(c.theta[0], expected, rtol=1e-12)
+    # the reference model b_m/(s + a_m), ZOH: after one sample of r = 1, y_m = (1 − e^{−a_m dt})·b_m/a_m
+    c3 = FirstOrderMrac(a_m=2.0, b_m=3.0, dt_s=dt, gamma=gamma, rule=rule)
+    c3.reset(1)
+    c3.step(np.array([1.0]), np.array([[0.0]]))
+    assert c3.ym[0] == pytest.approx((1 - np.exp(-2.0 * dt)) * 1.5, rel=1e-12)
 
 
 def test_certificate_bound_kappa_star_makes_m_singular():
@@ -274,3 +279,46 @@ def test_kappa_ratio_is_calibrated_on_the_design_motion(gamma, expected):
     else:
         assert 0.2 * 0.95 < peak < expected * 1.05
         assert np.min(ratios[1000:]) > 0.2 * 0.5  # quadrature: never near zero
+
+
+def test_normalised_feedforward_mit_is_plain_mit_with_gamma_over_alpha_at_small_signals():
+    # θ' = −γ e y_m/(α + y_m²) → −(γ/α) e y_m while y_m² ≪ α: the normalised rule with α = 1e-2
+    # must follow the plain rule with γ/α (within 1 % at y_m ≈ 1e-3 ≪ 0.1)
+    from workbench.adaptive.mrac import MitFeedforwardGain
+    from workbench.sim import discrete_plant
+
+    # k/(s² + s + 1), k = 1, sampled at 10 ms (as tests/adaptive/test_mrac.py)
+    ff_plant = discrete_plant(np.array([[0.0, 1.0], [-1.0, -1.0]]), np.array([0.0, 1.0]), np.array([[1.0, 0.0]]),
+                              dt_s=0.01, output_names=("y",), velocity_index=1)
+
+    def run_ff(**kw):
+        c = MitFeedforwardGain([2.0], [1, 1, 1], dt_s=0.01, record=True, **kw)
+        simulate(ff_plant, c, np.full(2000, 1e-3))
+        return c.history()[:, 0, 0]
+
+    norm = run_ff(gamma=0.5, normalised=True, alpha=1e-2)
+    plain = run_ff(gamma=0.5 / 1e-2, normalised=False)
+    assert np.max(np.abs(plain)) > 1e-3  # it adapted
+    np.testing.assert_allclose(norm, plain, rtol=0.01, atol=1e-3 * np.max(np.abs(plain)))
+    # documented defaults: θ₀ = 0, the plain rule
+    c = MitFeedforwardGain([2.0], [1, 1, 1], dt_s=0.01, gamma=0.5)
+    c.reset(1)
+    assert c.step(np.array([1.0]), np.array([[0.0]]))[0] == 0.0 and not c.normalised
+
+
+def test_knee_mrac_records_its_history_when_asked():
+    mrac = KneeMrac(report_lqg(P), P, rule="lyapunov", record=True, min_reference_m=0.0)
+    thetas = []
+
+    class R:
+        def reset(self, n):
+            mrac.reset(n)
+
+        def step(self, r, y):
+            u = mrac.step(r, y)
+            thetas.append(mrac.theta.copy())
+            return u
+
+    simulate(plant([1.5, 1.0]), R(), reference(300))
+    np.testing.assert_array_equal(mrac.history(), np.array(thetas))
+    assert mrac.history().shape == (300, 2, 3)
