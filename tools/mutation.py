@@ -93,7 +93,7 @@ def main(argv: list[str] | None = None) -> int:
         _narrow_config(work / "pyproject.toml", a.module, tests, a.select or SLOW.get(a.module))
         names = [ln.split(":")[0].strip() for ln in subprocess.run(["mutmut", "results"], cwd=work, capture_output=True,
                                                                     text=True).stdout.splitlines()
-                 if ln.strip().endswith(": survived")]
+                 if ln.strip().endswith((": survived", ": no tests"))]
         (work / "mutants" / "mutmut-stats.json").unlink(missing_ok=True)  # re-collect which tests cover what
         if names:
             subprocess.run(["mutmut", "run", "--max-children", str(a.max_children), *names], cwd=work, check=False,
@@ -110,7 +110,7 @@ def main(argv: list[str] | None = None) -> int:
     subprocess.run(["mutmut", "export-cicd-stats"], cwd=work, check=True, stdout=subprocess.DEVNULL)
     stats = json.loads((work / "mutants" / "mutmut-cicd-stats.json").read_text())
     survivors = subprocess.run(["mutmut", "results"], cwd=work, capture_output=True, text=True).stdout
-    checked = stats["killed"] + stats["survived"]
+    checked = stats["killed"] + stats["survived"] + stats["no_tests"]  # a mutant no test runs is not killed
     print(f"{a.module}: {stats['killed']}/{checked} killed ({100 * stats['killed'] / max(checked, 1):.0f} %); "
           f"{json.dumps({k: v for k, v in stats.items() if k not in ('killed', 'survived')})}")
     print(survivors, end="")

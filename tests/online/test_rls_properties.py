@@ -160,3 +160,61 @@ def test_directional_stops_discounting_at_max_trace():
         free.update(phi, 0.0)
     assert b.covariance_trace <= 2 * p0 * (1 / mu) ** 16
     assert free.covariance_trace > 4 * b.covariance_trace  # without the guard it winds up
+
+
+def test_predict_is_phi_dot_theta():
+    b = RlsBank(2, N, scheme="none", theta0=np.array([[1.0, 2.0, 3.0], [-1.0, 0.5, 0.0]]))
+    phi = np.array([[1.0, 0.0, 2.0], [2.0, 4.0, 1.0]])
+    np.testing.assert_allclose(b.predict(phi), [7.0, 0.0], rtol=1e-15)
+    r = Rls(N, scheme="none", theta0=[1.0, 2.0, 3.0])
+    assert r.predict([1.0, 1.0, 1.0]) == pytest.approx(6.0, rel=1e-15)
+
+
+@pytest.mark.parametrize("add", [False, True])
+def test_restart_sets_or_adds_the_covariance_and_keeps_theta(add):
+    # add=False: P = the given covariance (default P₀); add=True: P = P + C (C PSD, singular here)
+    x, y = data(50, seed=11)
+    b = Rls(N, scheme="none", initial_covariance=np.diag([1.0, 2.0, 3.0]))
+    for k in range(len(y)):
+        b.update(x[k], y[k])
+    theta, p = b.theta.copy(), b.covariance.copy()
+    c = np.array([[1.0, 1.0, 0.0], [1.0, 1.0, 0.0], [0.0, 0.0, 0.0]])
+    b.restart(c if add else None, add=add)
+    np.testing.assert_array_equal(b.theta, theta)
+    np.testing.assert_allclose(b.covariance, p + c if add else np.diag([1.0, 2.0, 3.0]), rtol=1e-10, atol=1e-14)
+    assert b.covariance_trace == pytest.approx(np.trace(b.covariance), rel=1e-12)
+    if not add:
+        b.restart(2.0)
+        np.testing.assert_allclose(b.covariance, 2.0 * np.eye(N), rtol=1e-12)
+    # after a restart the update is again the textbook one from the new P
+    th_ref, p_ref = reference("none", x[:5], y[:5], lam=1.0, s2=1.0, p0=b.covariance, theta0=b.theta)
+    for k in range(5):
+        b.update(x[k], y[k])
+    np.testing.assert_allclose(b.theta, th_ref, rtol=1e-9)
+    np.testing.assert_allclose(b.covariance, p_ref, rtol=1e-8, atol=1e-14)
+
+
+def test_restart_lets_directional_discount_again():
+    # directional stops discounting once trace P reaches max_trace; restart(add=False) brings P back
+    # below it, so the very next sample is discounted again (the guard is re-armed)
+    mu = 0.9
+    b = Rls(2, scheme="directional", forgetting=mu, initial_covariance=1.0, max_trace=2.5, directional_floor=0.0)
+    for _ in range(200):
+        b.update([1.0, 0.0], 0.0)
+        b.update([0.0, 0.0], 0.0)
+    b.restart(0.5)  # trace 1 < 2.5
+    b.update([1.0, 0.0], 0.0)
+    pt = 0.5 / mu  # discounted
+    assert b.covariance[0, 0] == pytest.approx(pt - pt**2 / (pt + 1.0), rel=1e-12)
+
+
+def test_kalman_max_trace_caps_the_random_walk():
+    # with no data the random walk adds Q every sample until the next addition would pass max_trace
+    kf = Rls(2, scheme="kalman", process_noise=0.1, initial_covariance=1.0, max_trace=3.0)
+    for _ in range(20):
+        kf.update([0.0, 0.0], 0.0)
+    assert kf.covariance_trace == pytest.approx(3.0, rel=1e-12)  # 2 + 5 × 0.2 = 3.0 exactly reached
+    free = Rls(2, scheme="kalman", process_noise=0.1, initial_covariance=1.0)
+    for _ in range(20):
+        free.update([0.0, 0.0], 0.0)
+    assert free.covariance_trace == pytest.approx(2.0 + 20 * 0.2, rel=1e-12)
