@@ -95,16 +95,19 @@ def test_zero_regressor_changes_no_estimate_and_stays_finite(scheme, options):
     np.testing.assert_allclose(b.covariance, np.tile(grow * np.eye(N), (2, 1, 1)), rtol=1e-12)
 
 
-@pytest.mark.parametrize("scheme", ["exponential", "none", "kalman", "directional"])
-def test_bank_with_noise_variance_and_prior_equals_reference(scheme):
+@pytest.mark.parametrize("s2", [0.25, 2.0])
+@pytest.mark.parametrize("scheme", ["exponential", "none", "kalman", "directional", "bounded"])
+def test_bank_with_noise_variance_and_prior_equals_reference(scheme, s2):
     # σ² ≠ 1 and a prior θ₀ per estimator; for exponential/none the reference is also the batch
     # weighted least squares argmin Σ λ^(N−k) e²/σ² + λ^N (θ−θ₀)ᵀP₀⁻¹(θ−θ₀)
-    lam, s2, p0 = 0.97, 0.25, 5.0
+    lam, p0 = 0.97, 5.0
     x, y = data(120, seed=7)
     theta0 = np.array([[1.0, 0.0, -1.0], [0.0, 0.5, 0.0]])
     opts = dict(noise_variance=s2, initial_covariance=p0, theta0=theta0)
-    if scheme in ("exponential", "directional"):
+    if scheme in ("exponential", "directional", "bounded"):
         opts["forgetting"] = lam
+    if scheme == "bounded":
+        opts["max_trace"] = 16.0  # trace P₀ = 15: the bound binds within a few samples
     if scheme == "directional":
         opts.update(max_trace=1e9, directional_floor=0.0)
     if scheme == "kalman":
@@ -114,10 +117,10 @@ def test_bank_with_noise_variance_and_prior_equals_reference(scheme):
     y2 = np.stack([y, 2 * (x[::-1] @ THETA)], axis=1)
     for k in range(len(y)):
         bank.update(x2[k], y2[k])
-    lam_ref = lam if scheme in ("exponential", "directional") else 1.0
+    lam_ref = lam if scheme in ("exponential", "directional", "bounded") else 1.0
     for i in range(2):
         th, p = reference(scheme, x2[:, i], y2[:, i], lam=lam_ref, s2=s2, p0=p0 * np.eye(N), theta0=theta0[i],
-                          q=opts.get("process_noise"))
+                          q=opts.get("process_noise"), max_trace=opts.get("max_trace", np.inf))
         np.testing.assert_allclose(bank.theta[i], th, rtol=1e-9, atol=1e-11)
         np.testing.assert_allclose(bank.covariance[i], p, rtol=1e-8, atol=1e-14)
         if scheme in ("exponential", "none"):
@@ -150,9 +153,10 @@ def test_bounded_trace_update_equals_reference_at_the_bound():
 def test_directional_stops_discounting_at_max_trace():
     # a regressor that shrinks slowly keeps r/σ² above the floor, so only the trace guard stops P
     # from growing: it stays within the bound plus the 16 discounts allowed between checks
+    # (P₀ = 0.1 I, trace 0.2, below the bound 2: the guard must switch the discount off on the way)
     mu, p0 = 0.95, 1.0
-    b = Rls(2, scheme="directional", forgetting=mu, initial_covariance=p0, directional_floor=0.0)
-    free = Rls(2, scheme="directional", forgetting=mu, initial_covariance=p0, directional_floor=0.0, max_trace=1e12)
+    b = Rls(2, scheme="directional", forgetting=mu, initial_covariance=0.1, directional_floor=0.0, max_trace=2 * p0)
+    free = Rls(2, scheme="directional", forgetting=mu, initial_covariance=0.1, directional_floor=0.0, max_trace=1e12)
     rng = np.random.default_rng(3)
     for k in range(600):
         phi = 0.995**k * np.array([1.0, 0.3 * rng.standard_normal()])
@@ -218,3 +222,18 @@ def test_kalman_max_trace_caps_the_random_walk():
     for _ in range(20):
         free.update([0.0, 0.0], 0.0)
     assert free.covariance_trace == pytest.approx(2.0 + 20 * 0.2, rel=1e-12)
+
+
+@pytest.mark.parametrize("scheme, options", [
+    ("exponential", dict(forgetting=0.9)), ("none", {}), ("bounded", dict(forgetting=0.9, max_trace=4.0)),
+    ("directional", dict(forgetting=0.9, max_trace=1e9)),
+])  # (not kalman: its time update re-triangularises by QR, whose signs are arbitrary)
+def test_square_root_stays_nonsingular_with_the_same_orientation(scheme, options):
+    # module docstring: each Potter update multiplies S by I − γα f fᵀ with γα|f|² < 1, so
+    # det S keeps the sign of the Cholesky start (> 0). The other root of Potter's quadratic,
+    # γ = 1/(1 − √(ασ²)), gives the same P but γα|f|² > 1: det S flips sign every update.
+    x, y = data(40, seed=13)
+    b = Rls(N, scheme=scheme, initial_covariance=1.0, noise_variance=0.5, **options)
+    for k in range(len(y)):
+        b.update(x[k], y[k])
+        assert np.linalg.det(b._bank.sqrt_covariance[0]) > 0, k
