@@ -8,7 +8,7 @@ docstring, then K = P̃φ/(φᵀP̃φ + σ²), θ += K e, P = P̃ − K φᵀP̃
 import numpy as np
 import pytest
 
-from workbench.online.rls import Rls, RlsBank
+from workbench.online.rls import KalmanRandomWalk, Rls, RlsBank
 
 N = 3
 THETA = np.array([0.7, -1.3, 2.0])
@@ -214,10 +214,14 @@ def test_restart_lets_directional_discount_again():
 
 def test_kalman_max_trace_caps_the_random_walk():
     # with no data the random walk adds Q every sample until the next addition would pass max_trace
-    kf = Rls(2, scheme="kalman", process_noise=0.1, initial_covariance=1.0, max_trace=3.0)
+    # (trace Q = 0.2: from 2, four additions reach 2.8; a fifth would pass 2.9)
+    kf = KalmanRandomWalk(2, process_noise=0.1, noise_variance=1.0, initial_covariance=1.0, max_trace=2.9,
+                          theta0=[1.0, -1.0])
     for _ in range(20):
         kf.update([0.0, 0.0], 0.0)
-    assert kf.covariance_trace == pytest.approx(3.0, rel=1e-12)  # 2 + 5 × 0.2 = 3.0 exactly reached
+    assert kf.covariance_trace == pytest.approx(2.8, rel=1e-12)
+    np.testing.assert_array_equal(kf.theta, [1.0, -1.0])
+    assert kf.scheme == "kalman" and kf.n_updates == 20
     free = Rls(2, scheme="kalman", process_noise=0.1, initial_covariance=1.0)
     for _ in range(20):
         free.update([0.0, 0.0], 0.0)
@@ -237,3 +241,25 @@ def test_square_root_stays_nonsingular_with_the_same_orientation(scheme, options
     for k in range(len(y)):
         b.update(x[k], y[k])
         assert np.linalg.det(b._bank.sqrt_covariance[0]) > 0, k
+
+
+@pytest.mark.parametrize("scheme", ["bounded", "directional", "exponential"])
+def test_default_restart_returns_to_the_prior_and_counts_updates(scheme):
+    # restart() with no argument: P back to P₀ (not added); n_updates counts updates, not freezes;
+    # bounded keeps using the right trace afterwards (the reference from P₀ again)
+    x, y = data(30, seed=17)
+    b = Rls(N, scheme=scheme, forgetting=0.9, initial_covariance=2.0, max_trace=7.0 if scheme != "exponential" else None)
+    for k in range(20):
+        b.update(x[k], y[k])
+    b.update(x[20], y[20], freeze=True)
+    assert b.n_updates == 20
+    b.restart()
+    np.testing.assert_allclose(b.covariance, 2.0 * np.eye(N), rtol=1e-12)
+    theta = b.theta.copy()
+    for k in range(21, 30):
+        b.update(x[k], y[k])
+    th, p = reference(scheme, x[21:], y[21:], lam=0.9, s2=1.0, p0=2.0 * np.eye(N), theta0=theta,
+                      max_trace=7.0 if scheme != "exponential" else np.inf)
+    np.testing.assert_allclose(b.theta, th, rtol=1e-9, atol=1e-12)
+    np.testing.assert_allclose(b.covariance, p, rtol=1e-8, atol=1e-14)
+    assert b.n_updates == 29 and b.scheme == scheme
