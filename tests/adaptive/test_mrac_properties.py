@@ -322,3 +322,13 @@ def test_knee_mrac_records_its_history_when_asked():
     simulate(plant([1.5, 1.0]), R(), reference(300))
     np.testing.assert_array_equal(mrac.history(), np.array(thetas))
     assert mrac.history().shape == (300, 2, 3)
+
+
+def test_equal_projection_bounds_pin_a_parameter():
+    # lower <= upper (documented): lower == upper is allowed and pins θ there
+    from workbench.adaptive.laws import integrate
+
+    rob = Robustness(lower=np.array([0.5, 1.0]), upper=np.array([0.5, 2.0]))
+    th = integrate(np.array([[0.5, 1.5]]), np.array([[10.0, 10.0]]), dt_s=0.01, error=np.ones(1), robustness=rob,
+                   theta0=np.zeros((1, 2)))
+    np.testing.assert_allclose(th, [[0.5, 1.6]])
