@@ -72,9 +72,11 @@ def batch(z, phi_index, zeta_index, prior, theta0, *, weights_power=2, gated=Non
     return theta, ai @ s @ ai.T
 
 
+@pytest.mark.parametrize("scale", [1.0, 1e-3])
 @pytest.mark.parametrize("kind", ["iv", "ls"])
-def test_estimate_and_sandwich_covariance_equal_the_batch_formulas(kind):
-    z = record(600, seed=1)
+def test_estimate_and_sandwich_covariance_equal_the_batch_formulas(kind, scale):
+    # (scale 1e-3: moments and score far below 1, so no clipping at 1 can hide)
+    z = scale * record(600, seed=1)
     z2 = np.stack([z, 2.0 * z], axis=0)  # set 1: the same record scaled (θ equal, S and A scaled)
     phi_i, zeta_i = ([1, 2], [0, 2]) if kind == "iv" else ([1, 2], [1, 2])
     prior, theta0 = np.diag([1e-3, 2e-3]), np.array([0.3, 0.1])
@@ -126,9 +128,9 @@ def test_frozen_blocks_leave_the_estimator_and_move_the_window():
 
 
 def test_partial_block_decays_by_its_own_length():
-    # a fold after k < block samples decays by λ^k (the weights stay per sample)
+    # a fold after k < block samples decays by λ^k (the weights stay per sample), in every window
     z = record(35, seed=4)[None]
-    iv = make([1, 2], [1, 2], sets=1)
+    iv = make([1, 2], [1, 2], sets=1, extra_windows=(50.0,))
     for k in range(35):
         iv.row()[:] = z[:, k]
         if iv.push():
@@ -136,6 +138,9 @@ def test_partial_block_decays_by_its_own_length():
     iv.fold(update=True)  # 5 samples
     lam = 1 - 1 / MEMORY
     assert iv.weight == pytest.approx(10 * lam**25 + 10 * lam**15 + 10 * lam**5 + 5, rel=1e-12)
+    assert iv.window_weight == pytest.approx(iv.weight, rel=1e-12)
+    le = 1 - 1 / 50.0
+    assert iv.extra_weight[0] == pytest.approx(10 * le**25 + 10 * le**15 + 10 * le**5 + 5, rel=1e-12)
 
 
 def test_restart_weighs_the_past_and_the_window_is_left_alone():
@@ -151,7 +156,7 @@ def test_restart_weighs_the_past_and_the_window_is_left_alone():
 
 
 def test_residuals_and_extra_windows_from_the_moments_equal_direct_sums():
-    z = record(300, seed=6)
+    z = 0.01 * record(300, seed=6)  # residual sums far below 1
     z2 = np.stack([z, z[::-1]], axis=0)
     iv = make([1, 2], [0, 2], extra_windows=(50.0,))
     feed(iv, z2)
@@ -185,3 +190,25 @@ def test_empty_estimator_has_no_residual_and_rank_needs_every_instrument():
     iv2 = make([1, 2], [0, 2], sets=1)
     feed(iv2, flat)
     assert not iv2.instrument_rank_ok(0)
+
+
+def test_residual_mean_square_reads_the_window_by_default():
+    # with gated blocks the estimator and the window differ; the default is the window's
+    z = record(200, seed=8)[None]
+    iv = make([1, 2], [0, 2], sets=1)
+    feed(iv, z, update=lambda k: k < 100)
+    assert iv.residual_mean_square(0) == iv.residual_mean_square(0, window=True)
+    assert iv.residual_mean_square(0) != iv.residual_mean_square(0, window=False)
+
+
+def test_instrument_rank_is_judged_in_correlation_form():
+    # instruments of very different scales (1e-4 and 1e4) are still full rank: the test is on the
+    # correlation matrix, whose eigenvalues do not depend on the columns' units
+    z = record(200, seed=9)
+    z[:, 0] *= 1e-4
+    z[:, 2] *= 1e4
+    iv = make([1, 2], [0, 2], sets=1)
+    feed(iv, z[None])
+    assert iv.instrument_rank_ok(0)
+    zz = iv.window[0][np.ix_([0, 2], [0, 2])]
+    assert np.min(np.linalg.eigvalsh(zz)) < 1e-13 * np.max(np.linalg.eigvalsh(zz))  # raw form would fail

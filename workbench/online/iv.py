@@ -90,7 +90,6 @@ class BlockIv:
         self.lam = 1.0 - 1.0 / self.memory_samples
         b, w = self.n_sets, self.width
         self._decay = self.lam ** self.block
-        self._decay2 = self._decay * self._decay
         self.prior = np.asarray(prior_information, dtype=float)
         self.theta0 = np.broadcast_to(np.asarray(theta0, dtype=float), (b, n)).copy()
         self._prior_rhs = self.theta0 @ self.prior.T  # Π θ₀ per set
