@@ -263,3 +263,12 @@ def test_default_restart_returns_to_the_prior_and_counts_updates(scheme):
     np.testing.assert_allclose(b.theta, th, rtol=1e-9, atol=1e-12)
     np.testing.assert_allclose(b.covariance, p, rtol=1e-8, atol=1e-14)
     assert b.n_updates == 29 and b.scheme == scheme
+
+
+def test_bank_default_restart_is_a_reset_not_an_addition():
+    b = RlsBank(2, N, scheme="none", initial_covariance=3.0)
+    x, y = data(10, seed=19)
+    for k in range(10):
+        b.update(np.stack([x[k], -x[k]]), np.array([y[k], -y[k]]))
+    b.restart()
+    np.testing.assert_allclose(b.covariance, np.tile(3.0 * np.eye(N), (2, 1, 1)), rtol=1e-12)
