@@ -14,10 +14,11 @@ sim          batched discrete simulator (exact ZOH, fractional delay, friction, 
 signals      multisines (random/Schroeder phase, full/odd/random-odd grid), PRBS, references
 data         experiment records: CSV + JSON sidecar, validation with one-line errors
 synth        synthetic knee records and the built-in datasets (``workbench dataset``)
-ident/       identification: frf, arx, sopdt, physical, emps, identify
-control/     baseline control: lqg, pid, analysis, robustness, retune
-online/      online estimation: rls, monitor, sopdt, physical, track (``workbench track``)
-adaptive/    adaptive layer: laws, mrac, self_tuning, supervisor, faults, scenarios
+ident/       identification: frf, arx, sopdt, physical, narx, emps, identify, validate
+control/     baseline control: lqg, lqg_kf, pid, analysis, robustness, retune
+online/      online estimation: rls, iv, monitor, sopdt, physical, track (``workbench track``), study
+adaptive/    adaptive layer: laws, mrac, self_tuning, supervisor, faults, scenarios, study
+kernel       the closed loop compiled with numba (report LQG, lqg_kf, PID), equal to ``sim``
 sweep        Monte-Carlo sweeps: scenario ranges (TOML/JSON), controller registry, chunks,
              local/processes/dask executors, one CSV row per scenario (``workbench sweep``)
 report       Markdown reports, figures, results.json, reports/index.md
