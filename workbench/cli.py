@@ -29,6 +29,7 @@ def _positive(text: str) -> float:
 
 
 def _seed(text: str) -> int:
+    """argparse type: a whole number >= 0 (a seed, a sample count)."""
     try:
         v = int(text)
     except ValueError:
@@ -446,17 +447,6 @@ def _cmd_retune(args) -> int:
     return 0
 
 
-def _whole(text: str) -> int:
-    """argparse type: a whole number >= 0."""
-    try:
-        v = int(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"'{text}' is not a whole number") from None
-    if v < 0:
-        raise argparse.ArgumentTypeError(f"must be >= 0, got {v}")
-    return v
-
-
 def _count_arg(text: str) -> int:
     """argparse type: a whole number >= 1."""
     try:
@@ -660,7 +650,7 @@ def build_parser() -> argparse.ArgumentParser:
     s = sub.add_parser("validate", help="simulate a saved model (identify --json) free-run on another record and score it")
     s.add_argument("model", type=Path, metavar="MODEL.json")
     s.add_argument("data", type=Path)
-    s.add_argument("--init-window", type=_whole, default=None, metavar="N",
+    s.add_argument("--init-window", type=_seed, default=None, metavar="N",
                    help="samples not scored at the start (default: until the model's slowest mode decays to 1 %%)")
     s.add_argument("--plot", type=Path, default=None, metavar="PATH.png", help="measured vs simulated output")
     s.add_argument("--json", type=Path, default=None, metavar="PATH", help="write rms, fit_percent, n_samples, ...")

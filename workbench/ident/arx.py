@@ -151,8 +151,13 @@ def _fit_from_r(r: np.ndarray, n_eq: int, *, na: int, nb: int, nk: int, dt: floa
     theta = theta_n / scale
     resid_perp = float(r[d, d]) ** 2 if r.shape[0] > d else 0.0
     ssr = resid_perp + float(np.sum((qty - r_n @ theta_n) ** 2))
-    noise_var = ssr / (n_eq - d)
-    r_inv = scipy.linalg.solve_triangular(r_n, np.eye(d))
+    return _model(theta, r_n, scale, ssr / (n_eq - d), n_eq, na=na, nb=nb, nk=nk, dt=dt)
+
+
+def _model(theta, r_n, scale, noise_var: float, n_eq: int, *, na: int, nb: int, nk: int, dt: float) -> ArxModel:
+    """The ARX model of ``theta``, its covariance from R of the normalised regression:
+    (Φ'Φ)⁻¹ = R⁻¹R⁻ᵀ, without squaring the condition number."""
+    r_inv = scipy.linalg.solve_triangular(r_n, np.eye(theta.size))
     cov = noise_var * (r_inv @ r_inv.T) / np.outer(scale, scale)
     return ArxModel(
         na=na, nb=nb, nk=nk,
@@ -582,18 +587,8 @@ def arx(u, y, *, na: int, nb: int, nk: int, dt_s: float) -> ArxModel:
     if solved is None:
         raise _rank_error(na, nb, nk)
     theta, resid, scale = solved
-    noise_var = float(resid @ resid) / (n_eq - d)
-    # Covariance from R of the QR of the normalised matrix: (Phi'Phi)^-1 = R^-1 R^-T
-    # without squaring the condition number.
     r = np.linalg.qr(phi / scale, mode="r")
-    r_inv = scipy.linalg.solve_triangular(r, np.eye(d))
-    cov = noise_var * (r_inv @ r_inv.T) / np.outer(scale, scale)
-    return ArxModel(
-        na=na, nb=nb, nk=nk,
-        a=_readonly(np.concatenate([[1.0], theta[:na]])),
-        b=_readonly(theta[na:]),
-        dt_s=dt, noise_var=noise_var, cov=_readonly(cov), n_samples=int(n_eq),
-    )
+    return _model(theta, r, scale, float(resid @ resid) / (n_eq - d), n_eq, na=na, nb=nb, nk=nk, dt=dt)
 
 
 def fit_percent(y, y_hat) -> float:

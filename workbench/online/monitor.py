@@ -325,9 +325,4 @@ class InformationMonitor:
         self.relative_std = np.sqrt(np.clip(np.diag(cov_rel), 0.0, None))
         return self._set(math.sqrt(max(float(np.linalg.eigvalsh(cov_rel)[-1]), 0.0)))
 
-    def _set(self, level: float) -> float:
-        self.level = level
-        self.excited = level <= self.threshold
-        if not math.isfinite(level):
-            self.relative_std = np.full(self.combinations.shape[0], math.inf)
-        return level
+    _set = ExcitationMonitor._set  # the same level, threshold and relative_std bookkeeping
