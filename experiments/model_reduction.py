@@ -4,7 +4,7 @@ import numpy as np
 
 from workbench import params as wp
 from workbench import plant
-from workbench.control.study import model_reduction, reduction_error_db
+from workbench.control.study import knee_side_damped, model_reduction, reduction_error_db
 from workbench.experiments import run_script
 from workbench.report import bode, figure
 
@@ -45,6 +45,26 @@ def _bode_figures(report, mr):
     ax.set_title("Magnitude error of the 2nd-order model against the physical 4th-order model")
     ax.legend()
     report.figure(fig, "reduction_error", f"Magnitude error of each reduction against the physical 4th-order model; {band} band shaded.")
+
+    p = mr.builds[MAIN]
+    fd = np.logspace(0, np.log10(400), 600)
+    h2 = plant.freqresp(plant.second_order(p), fd)
+    fig, (ax_m, ax_p) = figure(nrows=2, sharex=True)
+    for name, c in mr.cable_damping.items():
+        ratio = plant.freqresp(plant.fourth_order(knee_side_damped(p, c.zeta)), fd) / h2
+        label = f"{name.replace('_', ' ')}, ζ = {c.zeta:.2f}"
+        ax_m.semilogx(fd, 20 * np.log10(np.abs(ratio)), label=label)
+        ax_p.semilogx(fd, -np.degrees(np.unwrap(np.angle(ratio))), label=label)
+    for ax in (ax_m, ax_p):
+        ax.axvspan(*BAND_HZ, color="0.9", zorder=0)
+    ax_m.set_ylabel("|H₄| / |H₂| (dB)")
+    ax_p.set_ylabel("lag of H₄ behind H₂ (°)")
+    ax_p.set_xlabel("frequency (Hz)")
+    ax_m.set_title("Cable-side damping moved to the knee side, the 2nd-order model kept")
+    ax_m.legend()
+    report.figure(fig, "cable_damping", "The physical 4th-order model against the unchanged static reduction for the assumed "
+                  "cable-side damping, the smallest damping with real cable-side poles, and all cable damping on the knee "
+                  f"side; {band} band shaded.")
 
 
 def build(report, *, seed):
@@ -95,13 +115,20 @@ k = {red.stiffness_nm_per_rad:.5f} N·m/rad (k/J = {red.stiffness_nm_per_rad / r
         f"max dB error {band}, static": c.max_mag_error_db, "same, rigid": c.max_mag_error_db_rigid,
     } for (label, refl), c in mr.cases.items()], digits=3)
     cable_hz = mr.main.cable_mode_hz
+    damping = mr.cable_damping
+    nom, crit, full = damping["assumed"], damping["critical"], damping["knee_side_only"]
     report.text(f"""
 Mode frequencies are |λ|/2π of the poles; the undamped cable mode is √((S_c+S_m)/M)/2π.
 With the physical mass the cable-side mode lies near {cable_hz:.0f} Hz ({p_ret.spring_stiffness_n_per_m / 1e3:g}e3 N/m spring): {"above" if cable_hz > BAND_HZ[1] else "inside"}
 the {band} band the models are fitted in and {"below" if cable_hz < NYQUIST_HZ else "above"} the {NYQUIST_HZ:.0f} Hz Nyquist rate of the {1e-3 / wp.DT_S:g} kHz controller, so the
-simulator keeps it. Its damping is an assumption (ζ = {wp.CABLE_MODE_DAMPING_RATIO:g}, `workbench/params.py`,
-not computed here): a more heavily damped knee side would turn this mode into real poles nearer the
-band and add phase lag at {BAND_HZ[1]:g} Hz that the report's {band} fit did not see.
+simulator keeps it. Its damping is an assumption (ζ = {nom.zeta:g}, `workbench/params.py`), not
+identified: the 2nd-order model fixes only the total damping d. Moving damping from the motor side
+to the knee side with d kept (the 2nd-order model unchanged), the mode turns into two real poles from
+ζ = {crit.zeta:.3f} on (there both near {crit.poles_hz[1]:.0f} Hz), and the 4th-order model then lags the 2nd-order
+one by {crit.phase_lag_deg:.1f}° at {BAND_HZ[1]:g} Hz instead of {nom.phase_lag_deg:.1f}°, its magnitude within {crit.max_mag_error_db:.2f} dB in {band}.
+With all of the cable damping on the knee side (ζ = {full.zeta:.2f}, dc1 = 0) the slower real pole
+falls to {full.poles_hz[0]:.1f} Hz, {"inside" if BAND_HZ[0] <= full.poles_hz[0] <= BAND_HZ[1] else "outside"} the band; the lag at {BAND_HZ[1]:g} Hz is then {full.phase_lag_deg:.0f}° and the magnitude
+error {full.max_mag_error_db:.1f} dB, against {nom.max_mag_error_db:.2f} dB with the assumed damping.
 """)
     _bode_figures(report, mr)
 
@@ -116,6 +143,12 @@ band and add phase lag at {BAND_HZ[1]:g} Hz that the report's {band} fit did not
         "max_mag_error_db_5_30hz_rigid": main_case.max_mag_error_db_rigid,
         "max_phase_error_deg_5_30hz": main_case.max_phase_error_deg,
         "stiffness_reflected_nm_per_rad": p_ret.reflected_stiffness_nm_per_rad,
+        "cable_mode_hz": cable_hz,
+        # the cable-side damping moved to the knee side, the 2nd-order model kept
+        "cable_damping": [{"case": name, "zeta": c.zeta, "dc1_ns_per_m": c.dc1_ns_per_m, "dc2_ns_per_m": c.dc2_ns_per_m,
+                           "cable_poles_hz": list(c.poles_hz), "real_poles": c.real,
+                           f"phase_lag_deg_at_{BAND_HZ[1]:g}hz": c.phase_lag_deg, "max_mag_error_db_5_30hz": c.max_mag_error_db}
+                          for name, c in damping.items()],
         "cases": [{"build": lab, "reflection": refl, "cond_A_4th": c.c4.cond_a, "cond_A_4th_balanced": c.c4_balanced.cond_a,
                    "eig_spread_4th": c.c4.eig_spread, "mode_frequencies_hz_4th": c.c4.mode_frequencies_hz,
                    "max_mag_error_db_5_30hz": c.max_mag_error_db, "max_mag_error_db_5_30hz_rigid": c.max_mag_error_db_rigid}

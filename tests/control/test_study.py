@@ -4,8 +4,9 @@ import numpy as np
 import pytest
 
 from workbench import params as wp
-from workbench.control.study import (STATUS, delay_bracketed, lqg_study, model_reduction, parameter_variation,
-                                     reduction_error_db, robustness_map, spring_change)
+from workbench.control.study import (STATUS, cable_damping_cases, delay_bracketed, knee_side_damped, lqg_study,
+                                     model_reduction, parameter_variation, reduction_error_db, robustness_map,
+                                     spring_change, zeta_knee_side_only)
 
 
 def test_robustness_map_nominal_cell_tracks_and_heavy_friction_sticks():
@@ -68,6 +69,33 @@ def test_spring_change_retuned_design_stable_and_tracking_on_the_new_spring():
     assert sc.cases["after_old_controller"].metrics.amplitude_ratio[0] == pytest.approx(sc.dc_ratio, rel=0.05)
     assert sc.pid_ms["retuned_design"] == pytest.approx(1.4, rel=1e-3)
     assert sc.pid_ms["old_gains_on_new_knee"] > sc.pid_ms["retuned_design"]
+
+
+def test_cable_damping_moved_to_the_knee_side_keeps_the_2nd_order_model():
+    mr = model_reduction({"retuned": wp.retuned_build()}, main_build="retuned")
+    d = mr.cable_damping
+    assert list(d) == ["assumed", "critical", "knee_side_only"]
+    p = mr.main.params
+    for c in d.values():
+        q = knee_side_damped(p, c.zeta)
+        # the reduced model (what the identification sees) is unchanged: d = d_m + dc1·n² + dc2·(s·n)²
+        assert wp.reduce(q).damping_nms_per_rad == pytest.approx(wp.reduce(p).damping_nms_per_rad, rel=1e-12)
+    # the assumed case is the main case: its lag at 30 Hz is the band's largest phase error
+    assert d["assumed"].zeta == wp.CABLE_MODE_DAMPING_RATIO and not d["assumed"].real
+    assert d["assumed"].phase_lag_deg == pytest.approx(mr.main.max_phase_error_deg, rel=1e-9)
+    assert d["assumed"].poles_hz[0] == pytest.approx(d["assumed"].poles_hz[1], rel=1e-12)
+    # critical: real poles there, a complex pair just below; the mode (174 Hz) is nearly decoupled from the
+    # 10 Hz one, so its critical damping is close to ζ = 1 of the single-mode formula
+    z = d["critical"].zeta
+    assert d["critical"].real and z == pytest.approx(1.0, abs=0.02)
+    assert not cable_damping_cases(p, [z - 1e-4])[0].real
+    assert d["critical"].phase_lag_deg > 5 * d["assumed"].phase_lag_deg
+    # all damping on the knee side: dc1 = 0, and one real pole falls into the band
+    full = d["knee_side_only"]
+    assert full.dc1_ns_per_m == pytest.approx(0.0, abs=1e-9) and full.zeta == pytest.approx(zeta_knee_side_only(p))
+    assert 5.0 < full.poles_hz[0] < 30.0 and full.max_mag_error_db > mr.main.max_mag_error_db
+    with pytest.raises(ValueError, match="must be >= 0"):
+        knee_side_damped(p, 1.01 * full.zeta)
 
 
 def test_model_reduction_static_reduction_within_the_reports_bound():

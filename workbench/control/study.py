@@ -7,7 +7,7 @@ robustness_map       status and RMS error of fixed controllers over friction × 
 lqg_study            the report's LQG (and the PID) analysed, and tracking on the nonlinear knee
 parameter_variation  borders of each fixed controller, and the error along each variation
 spring_change        the old LQG on the new spring, re-identification and the retuned design
-model_reduction      the 4th-order two-domain model against its 2nd-order reductions
+model_reduction      the 4th-order two-domain model against its 2nd-order reductions; the cable-side damping moved to the knee side
 """
 
 from __future__ import annotations
@@ -550,14 +550,39 @@ class ReductionCase:
 
 
 @dataclass(frozen=True)
+class CableDamping:
+    """The 4th-order model with the cable-side mode's damping ratio ``zeta`` against the unchanged 2nd-order one.
+
+    The knee-side damper is dc2 = 2ζ√((S_c+S_m)·M) and the motor-side dc1 is lowered to keep the
+    reduced damping d = d_m + dc1·n² + dc2·(s·n)² (s = S_c/(S_c+S_m)): the 2nd-order model, the one
+    identified, stays the same. ``dc1_ns_per_m``, ``dc2_ns_per_m`` the dampers; ``poles_hz`` the
+    cable-side poles' |λ|/2π (equal for a complex pair); ``real`` both real; ``phase_lag_deg`` the
+    lag of the 4th-order model behind the 2nd-order one at the band's upper edge;
+    ``max_mag_error_db`` the largest magnitude error over the band.
+    """
+
+    zeta: float
+    dc1_ns_per_m: float
+    dc2_ns_per_m: float
+    poles_hz: tuple[float, float]
+    real: bool
+    phase_lag_deg: float
+    max_mag_error_db: float
+
+
+@dataclass(frozen=True)
 class ModelReduction:
     """``cases``: (build label, reflection ``physical``/``report``) -> :class:`ReductionCase`;
-    ``main``: the retuned build, physical reflection (the label ``main_build``)."""
+    ``main``: the retuned build, physical reflection (the label ``main_build``); ``cable_damping``:
+    the main build's cable-side damping moved to the knee side (:func:`cable_damping_cases`): ``assumed``
+    (:data:`~workbench.params.CABLE_MODE_DAMPING_RATIO`), ``critical`` (the smallest ζ with real poles,
+    absent if none up to the next) and ``knee_side_only`` (dc1 = 0)."""
 
     builds: Mapping[str, KneeParams]
     cases: Mapping[tuple[str, str], ReductionCase]
     main_build: str
     band_hz: tuple[float, float]
+    cable_damping: Mapping[str, CableDamping] = dataclasses.field(default_factory=dict)
 
     @property
     def main(self) -> ReductionCase:
@@ -583,6 +608,94 @@ def _reduction_case(p, band_hz, n_points):
                          cable_mode_hz=float(cable_mode_hz))
 
 
+def knee_side_damped(p: KneeParams, zeta: float) -> KneeParams:
+    """``p`` with the cable-side mode's damping ratio ``zeta``, the reduced damping d kept (:class:`CableDamping`).
+
+    Parameters
+    ----------
+    p : KneeParams
+        The build.
+    zeta : float
+        Damping ratio of the cable-side mode, dc2 = 2ζ√((S_c+S_m)·M); dc1 < 0 (ζ above
+        :func:`zeta_knee_side_only`) is refused by :class:`~workbench.params.KneeParams`.
+
+    Returns
+    -------
+    KneeParams
+    """
+    share = p.cable_stiffness_n_per_m / (p.cable_stiffness_n_per_m + p.spring_stiffness_n_per_m)
+    dc2 = 2 * zeta * np.sqrt((p.cable_stiffness_n_per_m + p.spring_stiffness_n_per_m) * p.knee_side_mass_kg)
+    dc1 = p.cable_damping_motor_side_ns_per_m + (p.cable_damping_knee_side_ns_per_m - dc2) * share**2
+    return dataclasses.replace(p, cable_damping_motor_side_ns_per_m=float(dc1), cable_damping_knee_side_ns_per_m=float(dc2))
+
+
+def _cable_poles(p: KneeParams) -> np.ndarray:
+    """The cable side's two poles of the 4th-order model: the real pair once the mode is overdamped (the
+    dominant pair stays complex), else the complex pair farther from the origin."""
+    ev = np.linalg.eigvals(plant.fourth_order_matrices(p)[0])
+    real = np.abs(ev.imag) <= 1e-9 * np.abs(ev)
+    if np.count_nonzero(real) == 2:
+        return ev[real].real
+    return ev[np.argsort(np.abs(ev))[-2:]]
+
+
+def zeta_knee_side_only(p: KneeParams) -> float:
+    """The cable-side damping ratio at which all of the cable damping sits on the knee side (dc1 = 0)."""
+    crit = 2 * np.sqrt((p.cable_stiffness_n_per_m + p.spring_stiffness_n_per_m) * p.knee_side_mass_kg)
+    share = p.cable_stiffness_n_per_m / (p.cable_stiffness_n_per_m + p.spring_stiffness_n_per_m)
+    return float((p.cable_damping_motor_side_ns_per_m / share**2 + p.cable_damping_knee_side_ns_per_m) / crit)
+
+
+def zeta_real_poles(p: KneeParams, *, hi: float) -> float | None:
+    """The smallest damping ratio (to 1e-6) at which the cable-side poles are real, by bisection up to ``hi``;
+    None if they are still complex at ``hi``."""
+    def real(z):
+        return bool(np.isrealobj(_cable_poles(knee_side_damped(p, z))))
+
+    if not real(hi):
+        return None
+    lo = 0.0
+    while hi - lo > 1e-6:
+        mid = 0.5 * (lo + hi)
+        lo, hi = (lo, mid) if real(mid) else (mid, hi)
+    return hi
+
+
+def cable_damping_cases(p: KneeParams, zetas: Sequence[float], *, band_hz: tuple[float, float] = (5.0, 30.0),
+                        n_points: int = 501) -> tuple[CableDamping, ...]:
+    """The 4th-order model of ``p`` with each cable-side damping ratio of ``zetas`` (:class:`CableDamping`).
+
+    Parameters
+    ----------
+    p : KneeParams
+        The build (its reduced damping is kept).
+    zetas : sequence of float
+        Damping ratios of the cable-side mode, at most :func:`zeta_knee_side_only` (dc1 >= 0).
+    band_hz : (float, float), optional
+        The band of the errors; the phase lag is taken at its upper edge.
+    n_points : int, optional
+        Frequencies in the band (linear grid).
+
+    Returns
+    -------
+    tuple of CableDamping
+    """
+    f = np.linspace(*band_hz, n_points)
+    h2 = plant.freqresp(plant.second_order(p), f)
+    out = []
+    for z in zetas:
+        q = knee_side_damped(p, float(z))
+        ratio = plant.freqresp(plant.fourth_order(q), f) / h2
+        poles = _cable_poles(q)
+        out.append(CableDamping(zeta=float(z), dc1_ns_per_m=q.cable_damping_motor_side_ns_per_m,
+                                dc2_ns_per_m=q.cable_damping_knee_side_ns_per_m,
+                                poles_hz=tuple(sorted(float(v) for v in np.abs(poles) / (2 * np.pi))),
+                                real=bool(np.isrealobj(poles)),
+                                phase_lag_deg=float(-np.degrees(np.angle(ratio[-1]))),
+                                max_mag_error_db=float(np.max(np.abs(20 * np.log10(np.abs(ratio)))))))
+    return tuple(out)
+
+
 def model_reduction(builds: Mapping[str, KneeParams], *, main_build: str, band_hz: tuple[float, float] = (5.0, 30.0),
                     n_points: int = 501) -> ModelReduction:
     """Every build with both knee-side reflections against its 2nd-order reductions over ``band_hz``.
@@ -600,4 +713,13 @@ def model_reduction(builds: Mapping[str, KneeParams], *, main_build: str, band_h
     """
     cases = {(label, refl): _reduction_case(dataclasses.replace(p, knee_reflection=refl), band_hz, n_points)
              for label, p in builds.items() for refl in ("physical", "report")}
-    return ModelReduction(builds=dict(builds), cases=cases, main_build=main_build, band_hz=tuple(band_hz))
+    # the assumed cable damping (params.CABLE_MODE_DAMPING_RATIO) moved to the knee side: where the
+    # mode turns into real poles, and all of it there (dc1 = 0)
+    p = cases[(main_build, "physical")].params
+    z_max = zeta_knee_side_only(p)
+    z_real = zeta_real_poles(p, hi=z_max)
+    zetas = {"assumed": wp.CABLE_MODE_DAMPING_RATIO, "critical": z_real, "knee_side_only": z_max}
+    zetas = {k: z for k, z in zetas.items() if z is not None}
+    damped = cable_damping_cases(p, list(zetas.values()), band_hz=band_hz, n_points=n_points)
+    return ModelReduction(builds=dict(builds), cases=cases, main_build=main_build, band_hz=tuple(band_hz),
+                          cable_damping=dict(zip(zetas, damped)))
