@@ -6,6 +6,7 @@ function gains a parameter its docstring does not describe.
 
 from __future__ import annotations
 
+import ast
 import dataclasses
 import doctest
 import importlib
@@ -14,6 +15,7 @@ import pkgutil
 import re
 import subprocess
 import sys
+from pathlib import Path
 
 import pytest
 
@@ -119,26 +121,72 @@ def test_importing_the_packages_is_cheap():
     assert out.strip() == "[]"
 
 
-EXAMPLES = [(pkg, name) for pkg, name, obj in _exports() if "Examples\n" in (inspect.getdoc(obj) or "")]
+ROOT = Path(__file__).resolve().parents[1] / "workbench"
+
+
+def _example_docstrings():
+    """(module, qualified name) of every function, class and method under workbench/ whose docstring
+    has a numpydoc Examples section, found in the source (no imports at collection time)."""
+    found = []
+    for path in sorted(ROOT.rglob("*.py")):
+        module = ".".join(path.relative_to(ROOT.parent).with_suffix("").parts).removesuffix(".__init__")
+        tree = ast.parse(path.read_text(encoding="utf-8"))
+
+        def visit(body, prefix):
+            for node in body:
+                if isinstance(node, (ast.FunctionDef, ast.AsyncFunctionDef, ast.ClassDef)):
+                    if re.search(r"^\s*Examples\n\s*-{3,}$", ast.get_docstring(node) or "", re.M):
+                        found.append((module, prefix + node.name))
+                    if isinstance(node, ast.ClassDef):
+                        visit(node.body, prefix + node.name + ".")
+
+        visit(tree.body, "")
+    return found
+
+
+EXAMPLES = _example_docstrings()
+
+#: The entry points a researcher reaches for first; each must carry a runnable example.
+ENTRY_POINTS = [
+    "workbench.sim:simulate", "workbench.sim:discrete_plant", "workbench.sim:knee_plant",
+    "workbench.ident.frf:frf_from_record", "workbench.ident.frf:frf_periodic", "workbench.ident.frf:frf_welch",
+    "workbench.ident.arx:arx", "workbench.ident.arx:arx_select", "workbench.ident.narx:fit_narx",
+    "workbench.ident.sopdt:fit_sopdt", "workbench.ident.physical:physical_from_sopdt",
+    "workbench.ident.idim:inverse_dynamics", "workbench.ident.validate:validate",
+    "workbench.control.lqg:lqg_design", "workbench.control.lqg:LqgController", "workbench.control.pid:pid_simc",
+    "workbench.control.lqg_kf:kalman_design", "workbench.control.analysis:analyse_loop",
+    "workbench.control.robustness:tracking_metrics", "workbench.control.robustness:loop_stable",
+    "workbench.adaptive.mrac:FirstOrderMrac", "workbench.adaptive.mrac:KneeMrac", "workbench.controllers:supervised",
+    "workbench.controllers:make_controller", "workbench.online.sopdt:OnlineSopdt", "workbench.online.track:track",
+    "workbench.online.physical:OnlinePhysical", "workbench.online.rls:RlsBank", "workbench.sweep:run_sweep",
+]
 
 
 def test_the_main_entry_points_have_examples():
-    have = {f"{p}.{n}" for p, n in EXAMPLES}
-    for name in ("workbench.ident.fit_sopdt", "workbench.ident.arx_select", "workbench.control.lqg_design",
-                 "workbench.control.pid_simc", "workbench.online.OnlineSopdt"):
-        assert name in have, f"{name} has no Examples section"
+    have = {f"{m}:{n}" for m, n in EXAMPLES}
+    missing = [name for name in ENTRY_POINTS if name not in have]
+    assert not missing, f"no Examples section: {missing}"
 
 
-@pytest.mark.parametrize(("pkg", "name"), EXAMPLES)
-def test_examples_run(pkg, name):
-    obj = getattr(importlib.import_module(pkg), name)
+def test_the_collector_finds_examples_in_classes_and_functions():
+    # the collector reads the source: a regression in it would silently run no doctest at all
+    assert ("workbench.ident.sopdt", "fit_sopdt") in EXAMPLES
+    assert ("workbench.control.lqg", "LqgController") in EXAMPLES
+    assert len(EXAMPLES) >= len(ENTRY_POINTS)
+
+
+@pytest.mark.parametrize(("module", "name"), EXAMPLES, ids=[f"{m}:{n}" for m, n in EXAMPLES])
+def test_examples_run(module, name):
+    obj = importlib.import_module(module)
+    for part in name.split("."):
+        obj = getattr(obj, part)
     finder = doctest.DocTestFinder(recurse=False)
     runner = doctest.DocTestRunner(optionflags=doctest.ELLIPSIS | doctest.NORMALIZE_WHITESPACE)
-    globs = {}
-    for test in finder.find(obj, name, globs=globs):
-        runner.run(test)
+    out = []
+    for test in finder.find(obj, name, module=importlib.import_module(module), globs={}):
+        runner.run(test, out=out.append)
     res = runner.summarize(verbose=False)
-    assert res.attempted > 0 and res.failed == 0
+    assert res.attempted > 0 and res.failed == 0, "".join(out)
 
 
 @pytest.mark.parametrize("cls", ["DataError", "FitError"])

@@ -76,6 +76,22 @@ def supervised(primary: Controller, design_p: KneeParams, **options) -> Controll
     Returns
     -------
     Controller
+
+    Examples
+    --------
+    The normalised-MIT layer under the supervisor, on a knee whose spring is softer than designed for:
+
+    >>> from workbench.params import retuned_build
+    >>> from workbench.control import report_lqg, tracking_metrics
+    >>> from workbench.control.robustness import sine_reference
+    >>> from workbench.adaptive import KneeMrac
+    >>> from workbench.controllers import supervised
+    >>> from workbench.sim import knee_plant, simulate
+    >>> p = retuned_build()
+    >>> ctrl = supervised(KneeMrac(report_lqg(p), p, rule="mit-normalised"), p)
+    >>> res = simulate(knee_plant(p.with_spring(50e3)), ctrl, sine_reference(duration_s=2.0))
+    >>> bool(tracking_metrics(res).stable[0]), ctrl.interventions.tolist()
+    (True, [0])
     """
     from .adaptive.supervisor import Supervisor
 
@@ -142,6 +158,21 @@ def make_controller(name: str, design_p: KneeParams | None = None, *, gamma=None
     ------
     WorkbenchError
         An unknown name, or ``gamma``/``sigma`` for a controller that does not adapt.
+
+    Examples
+    --------
+    >>> import numpy as np
+    >>> from workbench.controllers import NAMES, make_controller
+    >>> NAMES
+    ('lqg', 'lqg_kf', 'pid', 'lqg_mit', 'lqg_lyapunov', 'self_tuning_lqg', 'open_loop')
+    >>> ctrl = make_controller("pid")
+    >>> ctrl.reset(3)
+    >>> ctrl.step(np.zeros(3), np.zeros((3, 2))).shape
+    (3,)
+    >>> make_controller("pid", gamma=1.0)
+    Traceback (most recent call last):
+        ...
+    workbench.errors.WorkbenchError: gamma and sigma apply to the MRAS layers (lqg_mit, lqg_lyapunov), not 'pid'
     """
     if name not in CONTROLLERS:
         raise WorkbenchError(f"unknown controller '{name}' (available: {', '.join(CONTROLLERS)})")

@@ -317,6 +317,18 @@ def discrete_plant(
     ``a`` (N, n, n) or (n, n); ``b`` (N, n) or (n,) or (n, 1); ``c`` (N, ny, n) or (ny, n).
     ``velocity_index``: the state friction acts against (the motor velocity).
     Noise std and quantisation step are per output: scalar, (ny,) or (N, ny).
+
+    Examples
+    --------
+    A first-order lag 10/(s + 10) driven by a unit step (a unit feedforward): after 0.5 s it
+    is at 1 − e⁻⁵ (the output at sample k sees the inputs up to k − 1).
+
+    >>> import numpy as np
+    >>> from workbench.sim import Feedforward, discrete_plant, simulate
+    >>> lag = discrete_plant([[-10.0]], [10.0], [[1.0]], dt_s=1e-3, velocity_index=0)
+    >>> res = simulate(lag, Feedforward(1.0), np.ones(1000))
+    >>> round(float(res.output("y0")[0, 500]), 6), round(1 - float(np.exp(-5.0)), 6)
+    (0.993262, 0.993262)
     """
     if not (np.isfinite(dt_s) and dt_s > 0):
         raise ValueError(f"dt_s must be > 0, got {dt_s}")
@@ -370,6 +382,16 @@ def knee_plant(
     below the 500 Hz Nyquist rate of a 1 kHz loop); ``order=2`` the reduced model.
     ``friction``, ``sensors`` (noise and quantisation) and ``saturation`` can be
     switched off to get the linear plant. Outputs: ``lvdt`` (m) and ``encoder`` (rad).
+
+    Examples
+    --------
+    >>> from workbench.params import first_build, retuned_build
+    >>> from workbench.sim import knee_plant
+    >>> plant = knee_plant([retuned_build(), first_build()])
+    >>> plant.n_scenarios, plant.n_states, plant.output_names
+    (2, 4, ('lvdt', 'encoder'))
+    >>> plant.delay_samples.tolist(), knee_plant(retuned_build(), order=2).n_states
+    ([7, 7], 2)
     """
     plist = [params] if isinstance(params, KneeParams) else list(params)
     if not plist:
@@ -432,6 +454,23 @@ def simulate(
     seed, scenario_ids : noise seed, and the global index of each scenario (default
         0..N−1), so that splitting a batch does not change any scenario's noise.
     keep_states : also return the state trajectory (N, T, n).
+
+    Examples
+    --------
+    The report's LQG on the knee, tracking the report's 1 mm, 4 Hz sine for 2 s:
+
+    >>> import numpy as np
+    >>> from workbench.params import retuned_build
+    >>> from workbench.sim import knee_plant, simulate
+    >>> from workbench.controllers import make_controller
+    >>> from workbench.control.robustness import sine_reference
+    >>> p = retuned_build()
+    >>> res = simulate(knee_plant(p), make_controller("lqg", p), sine_reference(duration_s=2.0), seed=0)
+    >>> res.y.shape, res.output("lvdt").shape
+    ((1, 2000, 2), (1, 2000))
+    >>> y, r = res.output("lvdt", measured=False)[0, 1000:], res.r[0, 1000:]  # the second second
+    >>> round(float(abs(y).max()) * 1e3, 1), round(float(np.sqrt(np.mean((y - r) ** 2))) * 1e3, 2)  # mm
+    (0.9, 0.31)
     """
     n, nx, ny = plant.n_scenarios, plant.n_states, plant.n_outputs
     ref = np.asarray(reference, dtype=float)

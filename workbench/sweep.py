@@ -634,6 +634,17 @@ def run_sweep(space: ScenarioSpace | None = None, *, n_scenarios: int = 1000, du
 
     The same ``seed`` draws the same parameters and the same noise, so the rows are
     the same whichever ``executor`` runs them.
+
+    Examples
+    --------
+    Four scenarios drawn from the default ranges, 1 s each, on the numpy reference path:
+
+    >>> from workbench.sweep import run_sweep
+    >>> res = run_sweep(n_scenarios=4, duration_s=1.0, seed=0, engine="numpy")
+    >>> res.n_scenarios, res.controller, res.rows["stable"].tolist()
+    (4, 'lqg', [True, True, True, True])
+    >>> [round(v, 2) for v in res.rows["coulomb_factor"]]
+    [0.68, 1.72, 0.75, 0.98]
     """
     space = ScenarioSpace() if space is None else space
     make_controller(controller)  # an unknown name fails before the draw, not after

@@ -174,6 +174,21 @@ class FirstOrderMrac(_History):
         Dead zone, leakage and projection (off by default).
     record : bool, optional
         Keep the history of θ (``theta_history``).
+
+    Examples
+    --------
+    Åström & Wittenmark's example 5.2 (plant 0.5/(s + 1), model 2/(s + 2)) with the Lyapunov rule
+    and a square-wave command: θ converges to the matching gains (b_m/b, (a_m − a)/b) = (4, 2).
+
+    >>> import numpy as np
+    >>> from workbench.sim import discrete_plant, simulate
+    >>> from workbench.adaptive import FirstOrderMrac
+    >>> plant = discrete_plant([[-1.0]], [0.5], [[1.0]], dt_s=0.01, velocity_index=0)
+    >>> mrac = FirstOrderMrac(a_m=2.0, b_m=2.0, dt_s=0.01, gamma=10.0)
+    >>> r = np.sign(np.sin(2 * np.pi * np.arange(4000) * 0.01 / 10))
+    >>> _ = simulate(plant, mrac, r)
+    >>> [round(float(v), 1) for v in mrac.theta[0]]
+    [4.0, 2.0]
     """
 
     def __init__(self, *, a_m: float, b_m: float, dt_s: float, gamma: float,
@@ -259,6 +274,20 @@ class KneeMrac(_History):
         Torque disturbance std (N·m) of the observer (as :func:`~workbench.control.lqg_kf.kalman_design`).
     record : bool, optional
         Keep the history of θ (``theta_history``).
+
+    Examples
+    --------
+    Construction on the report's LQR and one step at rest: the adapted gains start at 1 (the design's).
+
+    >>> import numpy as np
+    >>> from workbench.params import retuned_build
+    >>> from workbench.control import report_lqg
+    >>> from workbench.adaptive import KneeMrac
+    >>> p = retuned_build()
+    >>> mrac = KneeMrac(report_lqg(p), p, rule="lyapunov")
+    >>> mrac.reset(1)
+    >>> mrac.step(np.zeros(1), np.zeros((1, 2))).tolist(), mrac.theta.tolist()
+    ([0.0], [[1.0, 1.0, 1.0]])
     """
 
     def __init__(self, design: LqgDesign, params: KneeParams, *, dt_s: float = DT_S,

@@ -148,6 +148,19 @@ def analyse_loop(plant: control.StateSpace, controller: control.StateSpace, *, d
     Returns
     -------
     LoopAnalysis
+
+    Examples
+    --------
+    The SIMC PID (Ms ≤ 1.4) on the knee's 2nd-order model, with the exact 7 ms delay:
+
+    >>> from workbench import plant
+    >>> from workbench.params import reduce, retuned_build
+    >>> from workbench.control import analyse_loop, pid_simc, pid_ss
+    >>> p = retuned_build()
+    >>> gains = pid_simc(reduce(p).sopdt())
+    >>> la = analyse_loop(plant.second_order(p), pid_ss(gains, output_scale=p.torque_per_amp_nm), delay_s=p.delay_s)
+    >>> la.stable, round(la.gain_margin_db, 1), round(la.phase_margin_deg), round(la.ms, 2)
+    (True, 12.7, 74, 1.4)
     """
     f = np.logspace(-1, np.log10(500), 2000) if f_hz is None else np.asarray(f_hz, dtype=float)
     w = 2 * np.pi * f

@@ -121,6 +121,15 @@ def kalman_design(params: KneeParams, *, dt_s: float = DT_S, delay_s: float | No
     Returns
     -------
     KalmanDesign
+
+    Examples
+    --------
+    >>> import numpy as np
+    >>> from workbench.params import retuned_build
+    >>> from workbench.control import kalman_design
+    >>> kd = kalman_design(retuned_build())
+    >>> kd.m, kd.L.shape, bool(np.all(np.abs(kd.observer_poles) < 1))  # 7 ms delay at 1 kHz; a stable filter
+    (7, (2, 1), True)
     """
     if not process_torque_nm > 0:
         raise ValueError(f"process_torque_nm must be > 0, got {process_torque_nm!r}")

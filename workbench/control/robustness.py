@@ -197,6 +197,22 @@ def loop_stable(res: SimResult, *, windows: int = 4, growth: float = 1.5, visibl
     -------
     numpy.ndarray
         Boolean (N,).
+
+    Examples
+    --------
+    The SIMC PID on the nominal knee and on a knee with 40 ms more delay:
+
+    >>> import dataclasses
+    >>> from workbench.params import retuned_build
+    >>> from workbench.sim import knee_plant, simulate
+    >>> from workbench.controllers import make_controller
+    >>> from workbench.control import loop_stable
+    >>> from workbench.control.robustness import sine_reference
+    >>> p = retuned_build()
+    >>> plants = knee_plant([p, dataclasses.replace(p, delay_s=p.delay_s + 0.04)])
+    >>> res = simulate(plants, make_controller("pid", p), sine_reference(duration_s=2.0), seed=0)
+    >>> loop_stable(res).tolist()
+    [True, False]
     """
     n, t_len = res.r.shape
     start = t_len // 2
@@ -230,6 +246,19 @@ def tracking_metrics(res: SimResult, *, window_s: float = 1.0, dt_s: float = DT_
     Returns
     -------
     TrackingMetrics
+
+    Examples
+    --------
+    >>> from workbench.params import retuned_build
+    >>> from workbench.sim import knee_plant, simulate
+    >>> from workbench.controllers import make_controller
+    >>> from workbench.control import tracking_metrics
+    >>> from workbench.control.robustness import sine_reference
+    >>> p = retuned_build()
+    >>> res = simulate(knee_plant(p), make_controller("lqg", p), sine_reference(duration_s=2.0), seed=0)
+    >>> m = tracking_metrics(res)
+    >>> round(float(m.rms_error_m[0]) * 1e3, 2), round(float(m.amplitude_ratio[0]), 2), bool(m.stable[0])
+    (0.31, 0.96, True)
     """
     n = max(int(round(window_s / dt_s)), 4)
     y = res.output("lvdt", measured=False)[:, -n:]

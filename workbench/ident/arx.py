@@ -602,6 +602,18 @@ def arx(u, y, *, na: int, nb: int, nk: int, dt_s: float) -> ArxModel:
     FitError
         Non-finite data, a constant input, fewer equations than parameters + 1, or a
         rank-deficient regression matrix.
+
+    Examples
+    --------
+    >>> from workbench.params import retuned_build
+    >>> from workbench.synth import multisine_record
+    >>> from workbench.ident.arx import arx, fit_percent
+    >>> rec = multisine_record(retuned_build(), n_periods=4, seed=0)
+    >>> m = arx(rec.u, rec.y, na=2, nb=3, nk=7, dt_s=rec.dt_s)
+    >>> [round(float(a), 3) for a in m.a]
+    [1.0, -1.924, 0.928]
+    >>> round(fit_percent(rec.y[2000:], m.simulate(rec.u)[2000:]), 1)  # free run, after the transient period
+    96.0
     """
     na, nb, nk = whole_number("na", na, 0), whole_number("nb", nb, 1), whole_number("nk", nk, 0)
     dt = _dt(dt_s)

@@ -171,6 +171,21 @@ def frf_periodic(
     FitError
         Non-finite data, a length that is not a whole number of periods, fewer than
         two periods after the transient, or no excited line.
+
+    Examples
+    --------
+    Four periods of a 5-30 Hz multisine on the simulated knee, the first dropped as transient:
+
+    >>> import numpy as np
+    >>> from workbench.params import retuned_build
+    >>> from workbench.synth import multisine_record
+    >>> from workbench.ident import frf_periodic
+    >>> rec = multisine_record(retuned_build(), n_periods=4, seed=0)
+    >>> h = frf_periodic(rec.u, rec.y, fs_hz=1000.0, period_samples=rec.period_samples, band_hz=(5.0, 30.0))
+    >>> h.method, h.f_hz.size, int(h.reliable.sum()), h.n_averages
+    ('periodic', 51, 51, 3)
+    >>> round(float(h.f_hz[np.argmax(h.magnitude)]), 1)  # the resonance peak (Hz)
+    7.5
     """
     u, y = finite_pair(u, y)
     fs = _positive("fs_hz", fs_hz)
@@ -292,6 +307,17 @@ def frf_welch(
     ------
     FitError
         Non-finite data, fewer than two segments, or no bin in the band.
+
+    Examples
+    --------
+    >>> import numpy as np
+    >>> from workbench.params import retuned_build
+    >>> from workbench.synth import random_record
+    >>> from workbench.ident import frf_welch
+    >>> rec = random_record(retuned_build(), duration_s=8.0, seed=0)
+    >>> h = frf_welch(rec.u, rec.y, fs_hz=rec.fs_hz, band_hz=(5.0, 30.0))
+    >>> h.method, h.n_averages, round(float(h.f_hz[np.argmax(h.magnitude)]), 1)
+    ('welch', 15, 6.0)
     """
     u, y = finite_pair(u, y)
     for role, a in (("input", u), ("output", y)):
@@ -379,6 +405,15 @@ def frf_from_record(
     Returns
     -------
     Frf
+
+    Examples
+    --------
+    >>> from workbench.params import retuned_build
+    >>> from workbench.synth import multisine_record
+    >>> from workbench.ident import frf_from_record
+    >>> h = frf_from_record(multisine_record(retuned_build(), n_periods=4, seed=0))
+    >>> h.method, (float(h.f_hz[0]), float(h.f_hz[-1]))
+    ('periodic', (5.0, 30.0))
     """
     if not isinstance(record, Record):
         raise TypeError(f"record must be a Record, got {type(record).__name__}")

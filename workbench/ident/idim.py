@@ -264,6 +264,23 @@ def inverse_dynamics(
     FitError
         Too few samples, non-finite values, constant q (no motion), non-uniform t, or
         a singular regressor (the motion does not separate the parameters).
+
+    Examples
+    --------
+    A mass of 95 kg with 200 N·s/m viscous and 20 N Coulomb friction and a -3 N offset, driven
+    through two sines (the force computed from the exact derivatives):
+
+    >>> import numpy as np
+    >>> from workbench.ident import inverse_dynamics
+    >>> t = np.arange(0.0, 10.0, 1e-3)
+    >>> w1, w2 = 2 * np.pi * 0.5, 2 * np.pi * 1.7
+    >>> q = 0.1 * np.sin(w1 * t) + 0.03 * np.sin(w2 * t + 0.4)
+    >>> v = 0.1 * w1 * np.cos(w1 * t) + 0.03 * w2 * np.cos(w2 * t + 0.4)
+    >>> a = -0.1 * w1**2 * np.sin(w1 * t) - 0.03 * w2**2 * np.sin(w2 * t + 0.4)
+    >>> force = 95.0 * a + 200.0 * v + 20.0 * np.sign(v) - 3.0
+    >>> r = inverse_dynamics(t, q, force, cutoff_hz=20.0, decimate=10, stiffness=False)
+    >>> {k: round(x) for k, x in r.parameters.items()}
+    {'mass': 95, 'damping': 200, 'coulomb': 20, 'offset': -3}
     """
     d = _prepare(t, q, force, cutoff_hz=cutoff_hz, decimate=decimate, stiffness=stiffness,
                  velocity_deadband=velocity_deadband, source=source)

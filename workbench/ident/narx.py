@@ -298,6 +298,21 @@ def fit_narx(u, y, *, dt_s: float, u_val=None, y_val=None, ylag: int = DEFAULTS[
     -------
     tuple
         ``(NarxModel, summary dict)``.
+
+    Examples
+    --------
+    A purely polynomial NARX (no friction terms) on half of a multisine record, the terms chosen on
+    the other half:
+
+    >>> from workbench.params import retuned_build
+    >>> from workbench.synth import multisine_record
+    >>> from workbench.ident import fit_narx
+    >>> rec = multisine_record(retuned_build(), n_periods=4, seed=0)
+    >>> u, y = rec.u[2000:], rec.y[2000:]
+    >>> model, summary = fit_narx(u[:3000], y[:3000], dt_s=rec.dt_s, u_val=u[3000:], y_val=y[3000:], ylag=2, xlag=3,
+    ...                           degree=1, max_terms=4, friction_spans=(), refine=False, nk=7)
+    >>> summary["n_terms"], round(summary["fit_percent"])
+    (3, 96)
     """
     from sysidentpy.basis_function import Polynomial
     from sysidentpy.model_structure_selection import FROLS

@@ -155,6 +155,22 @@ def physical_from_sopdt(
     FitError
         Non-physical model (a0 <= 0, b0 <= 0, a1 < 0, negative delay), or a stiffness
         the cable cannot give in series with any spring.
+
+    Examples
+    --------
+    The SOPDT fit of a simulated record mapped back with the known measure spring, against the
+    knee's reduced parameters:
+
+    >>> from workbench.params import reduce, retuned_build
+    >>> from workbench.synth import multisine_record
+    >>> from workbench.ident import fit_sopdt, physical_from_sopdt
+    >>> p = retuned_build()
+    >>> fit = fit_sopdt(multisine_record(p, n_periods=4, seed=0))
+    >>> phys = physical_from_sopdt(fit.model, spring_n_per_m=p.spring_stiffness_n_per_m, params=p)
+    >>> round(phys.inertia_kgm2 * 1e4, 3), round(reduce(p).inertia_kgm2 * 1e4, 3)  # 1e-4 kg·m²
+    (1.78, 1.784)
+    >>> round(phys.stiffness_nm_per_rad, 3), round(phys.gain_nm_per_a, 3)
+    (0.726, 0.397)
     """
     given = [(name, v) for name, v in (("stiffness", stiffness_nm_per_rad), ("spring", spring_n_per_m),
                                        ("gain", input_gain_nm_per_a)) if v is not None]

@@ -333,6 +333,20 @@ def validate(model, record: Record, *, init_window: int | None = None, path=None
     Returns
     -------
     Validation
+
+    Examples
+    --------
+    A SOPDT identified on a multisine record, validated free-run on a white-noise record:
+
+    >>> from workbench.params import retuned_build
+    >>> from workbench.synth import multisine_record, random_record
+    >>> from workbench.ident import identify_record
+    >>> from workbench.ident.validate import validate
+    >>> p = retuned_build()
+    >>> model = identify_record(multisine_record(p, n_periods=4, seed=0))
+    >>> v = validate(model, random_record(p, duration_s=4.0, seed=1))
+    >>> v.kind, round(v.fit_percent), v.warnings
+    ('sopdt', 84, ())
     """
     m = check_model(model, path=path)
     for role in ("input", "output"):

@@ -170,6 +170,25 @@ class OnlinePhysical:
     excitation_threshold : float, optional
         rls: 0.1 (worst relative standard error of the window's fit); iv:
         :data:`IV_EXCITATION_THRESHOLD` (M, Fv, K over the memory).
+
+    Examples
+    --------
+    The mass of :func:`~workbench.ident.idim.inverse_dynamics`' example, one sample at a time:
+
+    >>> import numpy as np
+    >>> from workbench.online import OnlinePhysical
+    >>> t = np.arange(0.0, 10.0, 1e-3)
+    >>> w1, w2 = 2 * np.pi * 0.5, 2 * np.pi * 1.7
+    >>> q = 0.1 * np.sin(w1 * t) + 0.03 * np.sin(w2 * t + 0.4)
+    >>> v = 0.1 * w1 * np.cos(w1 * t) + 0.03 * w2 * np.cos(w2 * t + 0.4)
+    >>> a = -0.1 * w1**2 * np.sin(w1 * t) - 0.03 * w2**2 * np.sin(w2 * t + 0.4)
+    >>> force = 95.0 * a + 200.0 * v + 20.0 * np.sign(v) - 3.0
+    >>> est = OnlinePhysical(dt_s=1e-3, stiffness=False)
+    >>> for f_k, q_k in zip(force, q):
+    ...     _ = est.update(f_k, q_k)
+    >>> e = est.estimate()
+    >>> {k: round(x) for k, x in e.values(stiffness=False).items()}, e.excited
+    ({'mass': 95, 'damping': 201, 'coulomb': 20, 'offset': -3}, True)
     """
 
     def __init__(self, *, dt_s: float, cutoff_hz: float | None = None, stiffness: bool = True,

@@ -166,6 +166,21 @@ class RlsBank:
         ``compiled`` (default): the per-sample update as one numba call (a few µs for a
         bank of 20; compiled on the first use, then cached on disk); ``numpy``: the
         vectorised reference, the same equations (equal to rounding, tested).
+
+    Examples
+    --------
+    Two estimators, each with its own regression, updated together:
+
+    >>> import numpy as np
+    >>> from workbench.online import RlsBank
+    >>> rng = np.random.default_rng(0)
+    >>> bank = RlsBank(2, 2, scheme="exponential", forgetting=0.99, initial_covariance=1e3)
+    >>> truth = np.array([[1.0, -2.0], [3.0, 0.5]])
+    >>> for _ in range(500):
+    ...     phi = rng.standard_normal((2, 2))
+    ...     _ = bank.update(phi, np.sum(truth * phi, axis=1) + 0.01 * rng.standard_normal(2))
+    >>> np.round(bank.theta, 2).tolist()
+    [[1.0, -2.0], [3.0, 0.5]]
     """
 
     def __init__(self, n_estimators: int, n_params: int, *, scheme: str = "directional",

@@ -459,6 +459,17 @@ def track(record: Record, *, model: str = "sopdt", forgetting: float | None = No
     FitError
         Options that do not apply to the model, a non-ZOH record for sopdt, a start
         without signal, or estimator options it rejects.
+
+    Examples
+    --------
+    >>> from workbench.params import retuned_build
+    >>> from workbench.synth import multisine_record
+    >>> from workbench.online.track import track
+    >>> tr = track(multisine_record(retuned_build(), n_periods=4, seed=0))
+    >>> {k: round(v, 1) for k, v in tr.final.items() if k != "delay_s"}, round(tr.final["delay_s"] * 1e3, 1)
+    ({'b0': 6.0, 'a1': 70.9, 'a0': 4086.2}, 7.2)
+    >>> tr.change_times_s, tr.warnings
+    ((), ())
     """
     if model not in MODELS:
         raise FitError(f"model must be one of {', '.join(MODELS)}, got {model!r}")
