@@ -15,10 +15,10 @@ signals      multisines (random/Schroeder phase, full/odd/random-odd grid), PRBS
 data         experiment records: CSV + JSON sidecar, validation with one-line errors
 matfile      MATLAB .mat records (the EMPS files, generic signal variables) read into the same Record
 synth        synthetic knee records and the built-in datasets (``workbench dataset``)
-ident/       identification: frf, arx, sopdt, physical, idim, free_decay, narx, emps, identify, validate
-control/     baseline control: lqg, lqg_kf, pid, analysis, robustness, retune
+ident/       identification: frf, arx, sopdt, physical, idim, free_decay, narx, emps, identify, validate, study
+control/     baseline control: lqg, lqg_kf, pid, analysis, robustness, retune, study
 online/      online estimation: rls, iv, monitor, sopdt, physical, track (``workbench track``), study, studies
-adaptive/    adaptive layer: laws, mrac, self_tuning, supervisor, faults, scenarios, study
+adaptive/    adaptive layer: laws, mrac, self_tuning, supervisor, faults, scenarios, study, report_data
 kernel       the closed loop compiled with numba (report LQG, lqg_kf, PID, the MRAS layers under their
              supervisor), equal to ``sim``
 controllers  the one controller registry: name -> controller designed on a knee's parameters
