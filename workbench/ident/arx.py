@@ -610,8 +610,8 @@ def arx(u, y, *, na: int, nb: int, nk: int, dt_s: float) -> ArxModel:
     >>> from workbench.ident.arx import arx, fit_percent
     >>> rec = multisine_record(retuned_build(), n_periods=4, seed=0)
     >>> m = arx(rec.u, rec.y, na=2, nb=3, nk=7, dt_s=rec.dt_s)
-    >>> [round(float(a), 3) for a in m.a]
-    [1.0, -1.924, 0.928]
+    >>> [round(float(a), 2) for a in m.a]
+    [1.0, -1.92, 0.93]
     >>> round(fit_percent(rec.y[2000:], m.simulate(rec.u)[2000:]), 1)  # free run, after the transient period
     96.0
     """

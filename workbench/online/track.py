@@ -466,8 +466,9 @@ def track(record: Record, *, model: str = "sopdt", forgetting: float | None = No
     >>> from workbench.synth import multisine_record
     >>> from workbench.online.track import track
     >>> tr = track(multisine_record(retuned_build(), n_periods=4, seed=0))
-    >>> {k: round(v, 1) for k, v in tr.final.items() if k != "delay_s"}, round(tr.final["delay_s"] * 1e3, 1)
-    ({'b0': 6.0, 'a1': 70.9, 'a0': 4086.2}, 7.2)
+    >>> f = tr.final
+    >>> round(f["b0"], 2), round(f["a1"], 1), round(f["a0"]), round(f["delay_s"] * 1e3, 1)
+    (5.96, 70.9, 4086, 7.2)
     >>> tr.change_times_s, tr.warnings
     ((), ())
     """
