@@ -18,6 +18,21 @@ P = retuned_build()
 DT = 1e-3
 
 
+class Probe:
+    """Runs ``mrac`` as the simulator's controller and records ``read(mrac)`` after every step."""
+
+    def __init__(self, mrac, read):
+        self.mrac, self.read, self.seen = mrac, read, []
+
+    def reset(self, n):
+        self.mrac.reset(n)
+
+    def step(self, r, y):
+        u = self.mrac.step(r, y)
+        self.seen.append(self.read(self.mrac))
+        return u
+
+
 def reference(n, amp=1e-3):
     t = np.arange(n) * DT
     return amp * np.sin(2 * np.pi * 4 * t) + 0.3 * amp * np.sin(2 * np.pi * 9 * t)
@@ -118,20 +133,10 @@ def test_kappa_ratio_is_within_the_gain_on_the_design_motion_and_counted_beyond(
     # amplitudes; at 4 mm a gain of 0.5 passes κ* and every such step is counted
     for amp, expect_violations in ((1e-3 / 1.3, False), (4e-3, True)):
         mrac = KneeMrac(report_lqg(P), P, rule="lyapunov", gamma=(0.5, 0.5), min_reference_m=0.0)
-        ratios = []
-
-        class R:
-            def reset(self, n):
-                mrac.reset(n)
-
-            def step(self, r, y):
-                u = mrac.step(r, y)
-                ratios.append(mrac.kappa_ratio[0])
-                return u
-
+        probe = Probe(mrac, lambda m: m.kappa_ratio[0])
         t = np.arange(1500) * DT
-        simulate(plant([1.0]), R(), amp * np.sin(2 * np.pi * 4 * t))
-        ratios = np.array(ratios)
+        simulate(plant([1.0]), probe, amp * np.sin(2 * np.pi * 4 * t))
+        ratios = np.array(probe.seen)
         assert mrac.certificate_violations[0] == np.sum(ratios >= 1)
         if expect_violations:
             assert mrac.certificate_violations[0] > 0
@@ -260,25 +265,15 @@ def test_kappa_ratio_is_calibrated_on_the_design_motion(gamma, expected):
     # feedback alone: γ_a (z₁²/s₁² + z₂²/s₂²)/3 with z₁, z₂ in quadrature, ≈ γ_a·1/3 throughout,
     # and it peaks at 2γ_a/3 only if both peaked together: between 0.2 and 0.4 (tolerance 5 %)
     mrac = KneeMrac(report_lqg(P), P, rule="lyapunov", gamma=gamma, min_reference_m=0.0)
-    ratios = []
-
-    class R:
-        def reset(self, n):
-            mrac.reset(n)
-
-        def step(self, r, y):
-            u = mrac.step(r, y)
-            ratios.append(mrac.kappa_ratio[0])
-            return u
-
+    probe = Probe(mrac, lambda m: m.kappa_ratio[0])
     t = np.arange(2000) * DT
-    simulate(plant([1.0]), R(), 1e-3 * np.sin(2 * np.pi * 4 * t))
-    peak = np.max(ratios[1000:])
+    simulate(plant([1.0]), probe, 1e-3 * np.sin(2 * np.pi * 4 * t))
+    peak = np.max(probe.seen[1000:])
     if gamma[1] == 0.0:
         assert peak == pytest.approx(expected, rel=1e-3)
     else:
         assert 0.2 * 0.95 < peak < expected * 1.05
-        assert np.min(ratios[1000:]) > 0.2 * 0.5  # quadrature: never near zero
+        assert np.min(probe.seen[1000:]) > 0.2 * 0.5  # quadrature: never near zero
 
 
 def test_normalised_feedforward_mit_is_plain_mit_with_gamma_over_alpha_at_small_signals():
@@ -308,19 +303,9 @@ def test_normalised_feedforward_mit_is_plain_mit_with_gamma_over_alpha_at_small_
 
 def test_knee_mrac_records_its_history_when_asked():
     mrac = KneeMrac(report_lqg(P), P, rule="lyapunov", record=True, min_reference_m=0.0)
-    thetas = []
-
-    class R:
-        def reset(self, n):
-            mrac.reset(n)
-
-        def step(self, r, y):
-            u = mrac.step(r, y)
-            thetas.append(mrac.theta.copy())
-            return u
-
-    simulate(plant([1.5, 1.0]), R(), reference(300))
-    np.testing.assert_array_equal(mrac.history(), np.array(thetas))
+    probe = Probe(mrac, lambda m: m.theta.copy())
+    simulate(plant([1.5, 1.0]), probe, reference(300))
+    np.testing.assert_array_equal(mrac.history(), np.array(probe.seen))
     assert mrac.history().shape == (300, 2, 3)
 
 
