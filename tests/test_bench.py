@@ -101,7 +101,7 @@ def test_each_section_records_its_machine_and_date(capsys, tmp_path):
     res = json.loads((out / "results.json").read_text())
     assert res["sections"]["ident"] == res_before["ident"] and "sim_vs_python_control" in res["sections"]
     md = (out / "report.md").read_text()
-    assert f"ident: " in md and first["date"] in md and "quick sizes" in md
+    assert "ident: " in md and first["date"] in md and "quick sizes" in md
 
 
 def test_quick_big_record_benchmark_checks_answers_and_reports_time_and_peak(capsys, tmp_path):
