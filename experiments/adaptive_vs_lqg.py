@@ -10,7 +10,8 @@ import os
 
 import numpy as np
 
-from workbench.adaptive.report_data import against_baseline, protocol_facts, stability_summary, time_course, tuning_best
+from workbench.adaptive.report_data import (against_baseline, empirical_cdf, error_bars, protocol_facts,
+                                            stability_summary, study_tables, time_course, tuning_best, verdict_table)
 from workbench.adaptive.study import ADAPTIVE, FIXED, StudyConfig, run_study
 from workbench.experiments import run_script
 from workbench.report import figure
@@ -67,11 +68,10 @@ MRAS on `lqg_kf`'s predicted state: feedforward and both state-feedback gains ad
 
 
 def _tables(report, cfg, res, f, stab):
+    tables = study_tables(res, level=f.level)
     report.section("Tuning (tuning seeds and plants only)")
     if res.tuning:
-        report.table([{"controller": r["controller"], "γ": str(tuple(r["gamma"])) if isinstance(r["gamma"], (tuple, list))
-                       else r["gamma"], "σ (1/s)": r["sigma"], "score": r["score"], "fell back": r["fell_back_fraction"],
-                       "runs": r["n_runs"]} for r in res.tuning.table], digits=3)
+        report.table(tables.tuning, digits=3)
         report.text(f"Score: mean log(RMS error / {f.fallback}'s), negative is better. " + "; ".join(
             f"`{b.controller}`: best score {b.score:+.3f} "
             + (f"(below 0: better than `{f.fallback}` on the tuning runs)" if b.beats_baseline else
@@ -79,15 +79,8 @@ def _tables(report, cfg, res, f, stab):
                "adapt)") for b in tuning_best(res.tuning)) + ".")
     report.text("Chosen: " + "; ".join(f"`{n}` {_fmt_h(res.hyperparameters.get(n))}" for n in ADAPTIVE
                                           if n in cfg.controllers) + ".")
-    pct = f"{100 * f.level:g} %"
     report.section("Results per scenario and controller (evaluation runs)")
-    report.table([{"scenario": c.scenario, "controller": c.controller, "n": c.n,
-                   "RMS error (mm)": c.rms_error_mm_mean, f"{pct} CI (mm)": _ci(c.rms_error_mm_ci95),
-                   "peak torque max (N·m)": c.peak_torque_nm_max,
-                   "torque rate RMS (N·m/s)": c.torque_rate_rms_mean, f"{pct} CI": _ci(c.torque_rate_rms_ci95),
-                   "LQR cost": c.lqr_cost_mean, f"LQR {pct} CI": _ci(c.lqr_cost_ci95),
-                   "interventions": c.interventions_mean, "fell back": c.fell_back_fraction,
-                   "stable": c.stable_fraction} for c in res.cells], digits=3)
+    report.table(tables.cells, digits=3)
     report.text(
         f"Largest peak torque in all {stab.n_runs} runs: {stab.peak_torque_nm_max:.2f} N·m (limit {f.torque_limit_nm:g}). "
         + ("Runs failing the stability test: " + "; ".join(
@@ -96,9 +89,7 @@ def _tables(report, cfg, res, f, stab):
                 f"steps up to {f.fallback}'s level)" if u.fallback_in_window else "") for u in stab.unstable) + "."
            if stab.unstable else "Every run passed the stability test."))
     report.section("Paired differences against each fixed baseline")
-    report.table([{"scenario": p.scenario, "controller": p.controller, "baseline": p.baseline,
-                   "Δ RMS error (mm)": p.diff_mm_mean, f"{pct} CI (mm)": _ci(p.diff_ci95), "verdict": p.verdict}
-                  for p in res.paired], digits=3)
+    report.table(tables.paired, digits=3)
 
 
 def _figures(report, cfg, res, f):
@@ -106,12 +97,9 @@ def _figures(report, cfg, res, f):
     fig, ax = figure(width_in=9.0, height_in=4.2)
     x = np.arange(len(scen_all))
     width = 0.8 / len(ctrls)
-    for j, ctl in enumerate(ctrls):
-        cs = [res.cell(s, ctl) for s in scen_all]
-        m = np.array([c.rms_error_mm_mean for c in cs])
-        lo, hi = np.array([c.rms_error_mm_ci95 for c in cs]).T
-        ax.errorbar(x - 0.4 + width * (j + 0.5), m, yerr=[m - lo, hi - m], fmt=MARKERS[ctl], ms=4, capsize=2,
-                    color=COLORS[ctl], label=ctl, lw=1)
+    for j, (ctl, b) in enumerate(zip(ctrls, error_bars(res, scen_all, ctrls))):
+        ax.errorbar(x - 0.4 + width * (j + 0.5), b.mean_mm, yerr=[b.mean_mm - b.lo_mm, b.hi_mm - b.mean_mm],
+                    fmt=MARKERS[ctl], ms=4, capsize=2, color=COLORS[ctl], label=ctl, lw=1)
     ax.set_xticks(x, [s.replace("_", " ") for s in scen_all], fontsize=8)
     ax.set(xlabel="scenario (named: evaluation seeds; population: held-out plants)", ylim=(0, None),
            ylabel=f"RMS tracking error (mm), mean and {pct} CI")
@@ -122,9 +110,8 @@ def _figures(report, cfg, res, f):
 
     fig, ax = figure(width_in=8.0, height_in=4.2)
     for ctl in ctrls:
-        e = np.sort(1e3 * res.runs[("population", ctl)].rms_error_m)
         wide = ctl in FIXED  # the fixed baselines broad and pale underneath: an adaptive curve on top stays visible
-        ax.step(e, np.arange(1, e.size + 1) / e.size, where="post", color=COLORS[ctl], label=ctl,
+        ax.step(*empirical_cdf(res, ctl), where="post", color=COLORS[ctl], label=ctl,
                 lw=3.0 if wide else 1.1, alpha=0.45 if wide else 1.0, zorder=1 if wide else 2)
     ax.set(xlabel="RMS tracking error on a held-out plant (mm)", ylabel="fraction of plants with error ≤ x")
     ax.legend(**LEGEND)
@@ -177,8 +164,7 @@ the supervisor, not a proof.
 def _closing(report, vs, f):
     b = vs.baseline
     report.section(f"Where adaptation pays against {b}, and where it does not")
-    ctrls = [t.controller for t in vs.tallies]
-    report.table([{"scenario": s, **{c: vs.item(s, c).verdict for c in ctrls}} for s in vs.scenarios])
+    report.table(verdict_table(vs))
 
     def listing(kind):
         return "; ".join(f"`{i.controller}` on {i.scenario} ({i.diff_mm_mean:+.3f} mm = {100 * i.relative:+.1f} %, "

@@ -1,12 +1,11 @@
 """EMPS: physical parameters of a real positioning axis by inverse dynamics, validated in its closed loop."""
 
-import numpy as np
-
 from workbench.experiments import run_script
 from workbench.ident.emps import SATURATION_V, emps_data_dir
 from workbench.ident.idim import FILTER_ORDER
+from workbench.ident.report_data import emps_results, emps_tables, friction_characteristic
 from workbench.ident.study import (EMPS_REFERENCE_CUTOFF_HZ, EMPS_REFERENCE_DECIMATE, EMPS_REFERENCE_FILTER_ORDER,
-                                   EMPS_REFERENCE_SOURCE, EMPS_UNITS, emps_study)
+                                   EMPS_REFERENCE_SOURCE, emps_study)
 from workbench.matfile import read_mat_record
 from workbench.report import figure, place_legend
 
@@ -20,13 +19,6 @@ SENSITIVITY_CUTOFFS_HZ = (20.0, 30.0, 50.0, 100.0)
 ZOOM_S = (12.2, 14.6)
 STOPPED_M_PER_S = 5e-3  # "at rest" for locating where the force error sits
 NEAR_S = 0.03  # window around each start and stop
-PARAMETERS = ("mass", "damping", "coulomb", "offset")
-
-
-def _sensitivity_rows(st):
-    return [{"cutoff (Hz)": fc, "M (kg)": r.mass, "Fv (N·s/m)": r.damping, "Fc (N)": r.coulomb,
-             "offset (N)": r.offset, "force fit (%)": r.fit_percent}
-            for fc, r in zip(st.sensitivity_cutoffs_hz, st.sensitivity)]
 
 
 def build(report, *, seed):
@@ -36,14 +28,15 @@ def build(report, *, seed):
     val = read_mat_record(d / "DATA_EMPS_PULSES.mat")
     st = emps_study(est, val, cutoff_hz=CUTOFF_HZ, decimate=DECIMATE, sensitivity_cutoffs_hz=SENSITIVITY_CUTOFFS_HZ,
                     stopped_m_per_s=STOPPED_M_PER_S, near_s=NEAR_S)
-    _estimation(report, st, fs_hz=est.fs_hz)
-    _validation(report, st, fs_hz=val.fs_hz)
+    tables = emps_tables(st)
+    _estimation(report, st, tables, fs_hz=est.fs_hz)
+    _validation(report, st, tables, fs_hz=val.fs_hz)
     _figures(report, st, val)
-    report.results.update(_results(st))
+    report.results.update(emps_results(st, cutoff_hz=CUTOFF_HZ, decimate=DECIMATE))
 
 
-def _estimation(report, st, *, fs_hz):
-    idm, rel, spread = st.inverse, st.difference_from_reference_percent, st.sensitivity_spread_percent
+def _estimation(report, st, tables, *, fs_hz):
+    idm, spread = st.inverse, st.sensitivity_spread_percent
     positivity = ("The unconstrained least squares is already physical (M, Fv, Fc all positive), so the positivity "
                   "constraint is inactive." if not idm.active_constraints else
                   "The positivity constraint is active on " + ", ".join(idm.active_constraints) + ".")
@@ -67,7 +60,7 @@ to the measured force is {idm.fit_percent:.1f} %, the regressor's condition numb
 
 **Reference.** The data set's authors publish IDIM-LS estimates (their scripts: order-{EMPS_REFERENCE_FILTER_ORDER}
 Butterworth at {EMPS_REFERENCE_CUTOFF_HZ:g} Hz on the position only, then MATLAB `decimate` by {EMPS_REFERENCE_DECIMATE} of every column).
-The estimates here agree with them to {max(abs(v) for v in rel.values()):.2f} % or better although the filtering
+The estimates here agree with them to {tables.max_reference_difference_percent:.2f} % or better although the filtering
 differs in detail (table below). Across cutoffs of {SENSITIVITY_CUTOFFS_HZ[0]:g}-{SENSITIVITY_CUTOFFS_HZ[-1]:g} Hz they move by at
 most {spread['mass']:.1f} % (M), {spread['damping']:.1f} % (Fv), {spread['coulomb']:.1f} % (Fc) and {spread['offset']:.1f} % (offset): the cutoff hardly
 matters for this record. The residual (figure) is not white: spikes at the changes of
@@ -76,20 +69,16 @@ filtered derivatives are least accurate, and a slow part of a few newtons
 that repeats with the trajectory (possibly position-dependent friction along the screw,
 which the model does not have).
 """)
-    rows = []
-    for k in PARAMETERS:
-        rows.append({"parameter": f"{k} ({EMPS_UNITS[k]})", "estimate": idm.parameters[k], "std error": getattr(idm, f"{k}_std"),
-                     "reference": st.reference[k], "difference (%)": rel[k]})
-    report.table(rows, digits=6)
+    report.table(tables.parameters, digits=6)
     report.text(f"Reference: {EMPS_REFERENCE_SOURCE}. Standard errors assume white residuals.")
 
     report.section("Sensitivity to the low-pass cutoff")
-    report.table(_sensitivity_rows(st))
+    report.table(tables.sensitivity)
 
 
-def _validation(report, st, *, fs_hz):
+def _validation(report, st, tables, *, fs_hz):
     law, kp, kv, gtau, pulse_v = st.law_error_percent, st.kp_per_s, st.kv_v_s_per_m, st.gtau_n_per_v, st.pulse_height_v
-    es, vs, ns, rs = st.estimation.scores, st.validation.scores, st.nominal_pulses, st.reference_validation
+    vs, ns, rs = st.validation.scores, st.nominal_pulses, st.reference_validation
     report.section("Validation")
     report.text(f"""
 **Controller.** The data were taken in closed loop, so a model is validated in that loop.
@@ -123,13 +112,7 @@ Stribeck curve, pre-sliding) is no clean Coulomb step; the rest is spread over t
 like the slow part of the estimation residual. The published
 reference parameters give practically the same numbers (force fit {rs.force_fit_percent:.1f} %).
 """)
-    tests = [("IDIM cross-test on the pulses record (force)", st.cross.fit_percent, st.cross.relative_error_percent),
-             ("closed loop, estimation record: force", es.force_fit_percent, es.force_relative_error_percent),
-             ("closed loop, pulses record: position", vs.position_fit_percent, vs.position_relative_error_percent),
-             ("closed loop, pulses record: tracking error", vs.tracking_error_fit_percent, ""),
-             ("closed loop, pulses record: force", vs.force_fit_percent, vs.force_relative_error_percent),
-             ("same, reference parameters: force", rs.force_fit_percent, rs.force_relative_error_percent)]
-    report.table([{"test": n, "fit (%)": f, "relative error (%)": e} for n, f, e in tests], digits=5)
+    report.table(tables.tests, digits=5)
     report.text("Fit as MATLAB's `compare`, 100(1 − ‖y − ŷ‖/‖y − mean y‖); relative error 100‖y − ŷ‖/‖y‖, "
                 "the benchmark's measure.")
 
@@ -151,10 +134,9 @@ def _figures(report, st, val):
                   "inverse dynamic model, and the residual.")
 
     fig, ax = figure()
-    fric = idm.force - idm.mass * idm.acceleration - idm.offset
-    ax.plot(idm.velocity, fric, ".", ms=2, alpha=0.5, label="measured force − M q̈ − offset")
-    v = np.linspace(idm.velocity.min(), idm.velocity.max(), 801)
-    ax.plot(v, idm.damping * v + idm.coulomb * np.sign(v), "r", label="model Fv q̇ + Fc sign(q̇)")
+    fc = friction_characteristic(idm)
+    ax.plot(fc.velocity_m_per_s, fc.friction_n, ".", ms=2, alpha=0.5, label="measured force − M q̈ − offset")
+    ax.plot(fc.model_velocity_m_per_s, fc.model_friction_n, "r", label="model Fv q̇ + Fc sign(q̇)")
     ax.set_xlabel("velocity q̇ (m/s)")
     ax.set_ylabel("friction force (N)")
     ax.set_title("Friction characteristic identified on the estimation record")
@@ -199,31 +181,6 @@ def _figures(report, st, val):
     report.figure(fig, "validation_zoom", f"Validation record, {ZOOM_S[0]:g}-{ZOOM_S[1]:g} s: tracking error and "
                   "force around the pulse edges.")
 
-
-def _results(st):
-    idm, law, vs = st.inverse, st.law_error_percent, st.validation.scores
-    return {
-        **idm.parameters, "units": EMPS_UNITS, "std_errors": {k: getattr(idm, f"{k}_std") for k in PARAMETERS},
-        "estimation_fit_percent": idm.fit_percent, "active_constraints": list(idm.active_constraints),
-        "cutoff_hz": CUTOFF_HZ, "decimate": DECIMATE, "n_samples_used": idm.n_samples_used,
-        # the headline validation number: closed-loop simulated force on the pulses record
-        "validation_fit_percent": vs.force_fit_percent, "validation_force_fit_percent": vs.force_fit_percent,
-        "validation_position_fit_percent": vs.position_fit_percent,
-        "validation_tracking_error_fit_percent": vs.tracking_error_fit_percent,
-        "validation_idm_cross_test_fit_percent": st.cross.fit_percent,
-        "estimation_closed_loop_force_fit_percent": st.estimation.scores.force_fit_percent,
-        "validation_force_error_share_near_start_stop_percent": st.near_start_stop_error_share_percent,
-        "reference": {**st.reference, "source": EMPS_REFERENCE_SOURCE},
-        "difference_from_reference_percent": st.difference_from_reference_percent,
-        "reference_validation_force_fit_percent": st.reference_validation.force_fit_percent,
-        "controller": {"law": "vir[k] = sat(kv*(kp*(qg[k]-qm[k]) - (qm[k]-qm[k-2])/(2*dt)) + pulse_scale*pulses_N[k])",
-                       "kp_per_s": st.kp_per_s, "kv_v_s_per_m": st.kv_v_s_per_m, "gtau_n_per_v": st.gtau_n_per_v,
-                       "saturation_v": SATURATION_V, "vir_reproduction_error_percent": law},
-        "pulses_unit": "V (added to the drive command)", "pulse_height_v": st.pulse_height_v,
-        "pulse_scale": st.pulse_scale,
-        "validation_force_fit_percent_nominal_pulses": st.nominal_pulses.force_fit_percent,
-        "sensitivity": _sensitivity_rows(st),
-    }
 
 if __name__ == "__main__":
     run_script(__file__)

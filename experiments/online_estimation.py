@@ -4,7 +4,6 @@ The computations are library studies (`workbench.online.studies`, `workbench.onl
 script calls them and writes the tables, figures and prose (every number in it from their results).
 """
 
-import dataclasses
 import json
 import sys
 from pathlib import Path
@@ -14,8 +13,10 @@ import numpy as np
 from workbench import params as wp
 from workbench.experiments import run_script
 from workbench.online.physical import OnlinePhysical
+from workbench.online.report_data import (bench_table, emps_facts, noise_sweep_facts, noisy_table, online_results,
+                                          operating_facts, physical_noise_facts, scheme_facts, spring_facts)
 from workbench.online.sopdt import OnlineSopdt
-from workbench.online.studies import (BEFORE_S, DELAY_TOL_S, EMPS_PUBLISHED, MEMORY_SAMPLES, MU, N_PARAMS, SETTLE_TOL,
+from workbench.online.studies import (BEFORE_S, DELAY_TOL_S, MEMORY_SAMPLES, MU, N_PARAMS, SCHEMES, SETTLE_TOL,
                                       delay_step, emps_online, forgetting_schemes, operating_motion,
                                       spring_change, windup)
 from workbench.online.study import TOLERANCES, knee_physical_noise, noise_sweep, noisy_tracking
@@ -39,10 +40,9 @@ def _e3(x) -> str:
     return f"{x / 1e3:.4g}e3"
 
 
-def _intro(report, sc, p):
+def _intro(report, sc, sf, p):
     est = OnlineSopdt(dt_s=sc.tracking.dt_s)
     c, lo, hi = est.candidates, *est.band_hz
-    cable_ms = 1e3 * (sc.batch_after.delay_s - p.delay_s)
     report.text(f"""
 The report's recommendation: estimate mass, stiffness, damping and delay while the robot
 runs, so that the controller can follow the plant of the moment. Here the online estimators
@@ -51,7 +51,7 @@ them) over simulated runs of the knee in which the plant changes in mid-run, and
 real EMPS record. The simulated knee is the workbench's full one: the fourth-order model with
 the cable mode, Coulomb friction with stiction, the {1e3 * p.delay_s:g} ms delay, {1e6 * p.lvdt_noise_m:g} µm LVDT noise and
 quantisation; so the online SOPDT estimates carry the same biases as a batch fit (friction
-lumps into damping, the cable mode adds {cable_ms:.1f} ms of delay), and every online value is set
+lumps into damping, the cable mode adds {1e3 * sf.cable_delay_s:.1f} ms of delay), and every online value is set
 against both the truth (the reduced model of the simulated knee) and the batch `fit_sopdt`
 on the same data, before and after the change.
 
@@ -74,21 +74,11 @@ of the data after the change (for the delay: ±{DELAY_TOL_S / sc.tracking.dt_s:g
 """)
 
 
-def _spring(report, sc, p_before, p_after):
+def _spring(report, sc, sf, p_before, p_after):
     s, e, tr = sc.summary, sc.tracking.estimates, sc.tracking
     report.section(f"Spring change {_e3(p_before.spring_stiffness_n_per_m)} → {_e3(p_after.spring_stiffness_n_per_m)} N/m "
                    "under the multisine")
-    rows = []
-    for key, label, unit in (("b0", "b0", ""), ("a1", "a1", "1/s"), ("a0", "a0", "1/s²"),
-                             ("stiffness", "stiffness k", "N·m/rad"), ("delay", "delay", "ms")):
-        scale, k = (1e3, "delay_{}_s") if key == "delay" else (1.0, key + "_{}")
-        tb, ta = (p_after.delay_s,) * 2 if key == "delay" else (s["true"][f"{key}_before"], s["true"][f"{key}_after"])
-        rows.append({"quantity": f"{label} ({unit})" if unit else label, "true before": scale * tb,
-                     "batch before": scale * s["batch"][k.format("before")], "online before": scale * s[k.format("before")],
-                     "true after": scale * ta, "batch after": scale * s["batch"][k.format("after")],
-                     "online after": scale * s[k.format("after")]})
-    report.table(rows, digits=5)
-    a1_bias = sc.batch_after.a1 / sc.true_after.a1 - 1
+    report.table(sf.table, digits=5)
     report.text(f"""
 "Online before" is the estimate {1e3 * BEFORE_S:g} ms before the change, "online after" the one at the end.
 The change is detected at {_times(s['detected_change_times_s'])} s; a0 is then within ±{_pc(SETTLE_TOL)} % of the batch value
@@ -96,8 +86,8 @@ after **{s['convergence_time_s']:.2f} s** (of the truth after {s['convergence_ti
 {s['convergence_time_stiffness_s']:.2f} s. Without the restart at the detected change the same estimator needs
 {s['convergence_time_without_restart_s']:.1f} s: the data from before the change fade only over the forgetting's memory (about
 {MEMORY_SAMPLES * sc.tracking.dt_s:.1f} s for μ = {MU:g} and {N_PARAMS} parameters) and bias the new estimate meanwhile. Online against batch
-after the change: a0 {100 * (s['a0_after'] / sc.batch_after.a0 - 1):+.2f} %, b0 {100 * (s['b0_after'] / sc.batch_after.b0 - 1):+.2f} %, delay
-{1e3 * (s['delay_after_s'] - sc.batch_after.delay_s):.3f} ms; both have a1 about {100 * a1_bias:.0f} % above the viscous truth:
+after the change: a0 {100 * sf.a0_vs_batch:+.2f} %, b0 {100 * sf.b0_vs_batch:+.2f} %, delay
+{1e3 * sf.delay_vs_batch_s:.3f} ms; both have a1 about {100 * sf.batch_a1_bias:.0f} % above the viscous truth:
 Coulomb friction, lumped into damping by any linear fit. The delay, online and batch, is above the
 {1e3 * p_after.delay_s:g} ms of the drive (batch {1e3 * sc.batch_after.delay_s:.2f} ms): the cable mode.
 """)
@@ -135,26 +125,16 @@ Coulomb friction, lumped into damping by any linear fit. The delay, online and b
     report.figure(fig, "convergence", "a0 just after the change, with and without the covariance restart.")
 
 
-def scheme_rows(runs):
-    return [{"scheme": r.scheme, "restart at detected change": r.restart,
-             "convergence after the change (s)": r.convergence_s, "a0 at the end (1/s²)": r.a0_end,
-             f"a0 scatter, last {r.last_s:g} s (%)": 100 * r.a0_scatter, "delay at the end (ms)": 1e3 * r.delay_end_s}
-            for r in runs]
-
-
 def _schemes(report, runs):
-    from workbench.online.studies import SCHEMES
-
+    f = scheme_facts(runs)
     report.section("Forgetting schemes on the same data")
-    report.table(scheme_rows(runs), digits=4)
-    with_restart = max(r.convergence_s for r in runs if r.restart)
-    scatter = {r.scheme: r.a0_scatter for r in runs if r.restart}
+    report.table(f.table, digits=4)
     report.text(f"""
 Exponential and bounded forgetting with λ = {1 - 1 / MEMORY_SAMPLES:.5f} (the same nominal memory, {MEMORY_SAMPLES:.0f} samples, as the
 directional μ = {MU:g} with {N_PARAMS} parameters), the Kalman random walk with a process noise of
 {SCHEMES['kalman']['process_noise']:g} of each parameter's nominal size per sample. With the restart they all settle within
-{with_restart:.2f} s; without it the memory decides. The scatter over the last {runs[0].last_s:g} s is the price
-of the memory: {', '.join(f'{k} {100 * v:.2f} %' for k, v in scatter.items())} (with the restart).
+{f.slowest_with_restart_s:.2f} s; without it the memory decides. The scatter over the last {runs[0].last_s:g} s is the price
+of the memory: {', '.join(f'{k} {100 * v:.2f} %' for k, v in f.scatter_with_restart.items())} (with the restart).
 """)
 
 
@@ -187,7 +167,7 @@ tell the delays apart, and soon reports a wrong delay window: the freeze stops t
 
 
 def _operating(report, op, sc, p_before):
-    ps, od = op.summary["pure_sine"], op.summary["with_dither"]
+    ps, od, of = op.summary["pure_sine"], op.summary["with_dither"], operating_facts(op)
     tb, ta = sc.true_before, sc.true_after
     report.section("The operating motion (closed loop)")
     report.text(f"""
@@ -200,7 +180,7 @@ and one phase, not four parameters. **With a {op.dither_rms_a:g} A rms multisine
 {od['a0_before']:.5g} (truth {tb.a0:.5g}, batch {od['batch_a0_before']:.5g}), after it {od['a0_after']:.5g} (truth {ta.a0:.5g}, batch
 {od['batch_a0_after']:.5g}); within ±{_pc(SETTLE_TOL)} % of the batch value {od['convergence_time_s']:.2f} s after the change (of the truth:
 {od['convergence_time_vs_truth_s']:.2f} s). In closed loop the feedback correlates the input with the noise and with the plant's own
-transient, so the direct estimate is biased (a0 after the change {100 * (od['a0_after'] / od['batch_a0_after'] - 1):+.1f} % from the batch) and
+transient, so the direct estimate is biased (a0 after the change {100 * of.a0_vs_batch:+.1f} % from the batch) and
 the transient right after the change misleads it for a while: the dither must be large enough to
 dominate the feedback part of the command.
 """)
@@ -208,8 +188,7 @@ dominate the feedback part of the command.
     ed, ep = op.dithered.estimates, op.pure.estimates
     lines = dict(change_s=sc.change_s, end_s=sc.duration_s)
     ax1.plot(ed["time"], ed["a0"], color="#1f77b4", label=f"online, with a {op.dither_rms_a:g} A dither")
-    n_pure = int(np.count_nonzero(np.isfinite(ep["a0"].to_numpy(dtype=float))))
-    if n_pure:  # no estimate at all draws no curve: the caption says so rather than a legend entry for nothing
+    if of.n_pure_estimates:  # no estimate at all draws no curve: the caption says so rather than a legend entry for nothing
         ax1.plot(ep["time"], ep["a0"], color="#d62728", label="online, pure sine motion")
     step_reference(ax1, (tb.a0, ta.a0), label="truth", **lines)
     step_reference(ax1, (op.batch_before.a0, op.batch_after.a0), label="batch fit per half (dithered data)", style=":",
@@ -230,7 +209,7 @@ dominate the feedback part of the command.
                   "excitation, the inverse of the worst relative standard error the window's information gives "
                   f"(bottom; higher is better excited; below the dashed line, 1/{thr:g}, the estimator is frozen; "
                   f"an undetermined window is drawn at {floor:g})"
-                  + ("." if n_pure else "; the pure sine motion gives no estimate at all, so it has no curve on top."))
+                  + ("." if of.n_pure_estimates else "; the pure sine motion gives no estimate at all, so it has no curve on top."))
 
 
 def _delay(report, dl, sc):
@@ -260,35 +239,12 @@ the same test says {d['convergence_time_vs_truth_s']:.1f} s: the cable mode puts
     report.figure(fig, "delay_step", f"The online delay estimate through a {b:g} → {a:g} ms step of the drive's delay.")
 
 
-def _noise_table(report, sweep):
-    rows = []
-    for p in sweep.points:
-        row = {"estimator": p.estimator, "noise (% of std y)": 100 * p.noise_fraction,
-               "noise (µm)": 1e6 * p.noise_std, "updated (%)": 100 * p.updated_fraction}
-        for k in ("a1", "a0", "b0"):
-            row.update({f"{k} bias (%)": 100 * p.bias[k], f"{k} scatter (%)": 100 * p.scatter[k],
-                        f"{k} CRB (%)": 100 * p.crb[k]})
-        row.update({"delay bias (samples)": p.bias["delay_s"], "delay scatter (samples)": p.scatter["delay_s"],
-                    "delay CRB (samples)": p.crb["delay_s"]})
-        if p.coverage:
-            row.update({"95 % interval coverage a1": p.coverage["a1"], "noise estimate / truth": p.noise_ratio})
-        rows.append(row)
-    report.table(rows, digits=3)
-
-
 def _noise_sweep(report, sweep):
     """Issue 13's study: bias and scatter against the CRB."""
     report.section("Output noise: bias and scatter against the Cramér–Rao bound")
-    _noise_table(report, sweep)
-    iv, rls = sweep.of("iv"), sweep.of("rls")
-    ratio = max(p.scatter[k] / p.crb[k] for p in iv for k in ("b0", "a1", "a0", "delay_s"))
-    worst_bias = max(abs(p.bias[k]) / p.scatter[k] for p in iv for k in ("b0", "a1", "a0"))
-    noise_err = max(abs(p.noise_ratio - 1) for p in iv)
-    floor = {k: 100 * iv[0].bias[k] for k in ("a1", "b0")}
-    lo, hi = iv[0].noise_fraction, iv[-1].noise_fraction
-    frozen = [p.noise_fraction for p in sweep.of("rls + its monitor") if p.updated_fraction == 0]
-    rls_z = [abs(p.bias["a1"]) / p.scatter["a1"] for p in rls]
-    rls_top = max(rls, key=lambda p: abs(p.bias["a1"]))
+    f = noise_sweep_facts(sweep)
+    report.table(f.table, digits=3)
+    iv, (lo, hi), floor = sweep.of("iv"), f.noise_range, f.iv_bias_at_lowest_noise
     report.text(f"""
 The linear plant (the SOPDT is then the true model), {iv[0].n_runs} seeds (each its own multisine and noise),
 {sweep.seconds:g} s each, white output noise of {_pc(lo)}-{_pc(hi)} % of the output's standard deviation, the final
@@ -296,18 +252,18 @@ estimates of `workbench track`'s estimators: `iv` (the default), `rls` (the equa
 monitor off, to show its bias) and `rls + its monitor` (as it runs by default: NaN where it never
 updated). The bound is that of a batch output-error fit over a window as long as the estimators'
 memory ({sweep.memory_samples:.0f} samples; `crb_sopdt`); an exponentially weighted estimator averages over about twice
-that, so it can sit a little below. **iv**: scatter at most {ratio:.2f}× the bound over every parameter and
-noise level, the bias at most {worst_bias:.2f} scatters, its 95 % intervals cover the truth at the rate shown, and
-its online noise estimate is the true noise to {100 * noise_err:.1f} % or better; it never freezes on these
+that, so it can sit a little below. **iv**: scatter at most {f.iv_scatter_over_crb_max:.2f}× the bound over every parameter and
+noise level, the bias at most {f.iv_bias_over_scatter_max:.2f} scatters, its 95 % intervals cover the truth at the rate shown, and
+its online noise estimate is the true noise to {100 * f.iv_noise_estimate_error_max:.1f} % or better; it never freezes on these
 well-excited records (the updated share is the start-up: the monitor waits for its first blocks and for the
-memory's information). The bias does not grow with the noise: at {_pc(lo)} % it is {floor['a1']:.2f} % on a1 and
-{floor['b0']:.2f} % on b0, a floor of the prior on the taps' curvature and the finite memory (as for the
+memory's information). The bias does not grow with the noise: at {_pc(lo)} % it is {100 * floor['a1']:.2f} % on a1 and
+{100 * floor['b0']:.2f} % on b0, a floor of the prior on the taps' curvature and the finite memory (as for the
 noise-free test of `OnlineSopdt`), so where the scatter is as small it counts for a few scatters, and at
 higher noise it is within the scatter. The sections above run `OnlineSopdt`'s default, the
 equation-error `rls` (kept for the self-tuning controller), on the knee's LVDT noise; `workbench track`
-runs `iv`. **rls**: a1's bias is {min(rls_z):.1f}-{max(rls_z):.1f} scatters, up to {100 * abs(rls_top.bias['a1']):.0f} % (at
-{_pc(rls_top.noise_fraction)} % noise); with its monitor it
-freezes for the whole record at {', '.join(f'{_pc(f)} %' for f in frozen) or 'no level'} noise (the "never excited" of the issue).
+runs `iv`. **rls**: a1's bias is {f.rls_a1_bias_over_scatter[0]:.1f}-{f.rls_a1_bias_over_scatter[1]:.1f} scatters, up to {100 * f.rls_worst_a1_bias[0]:.0f} % (at
+{_pc(f.rls_worst_a1_bias[1])} % noise); with its monitor it
+freezes for the whole record at {', '.join(f'{_pc(x)} %' for x in f.frozen_fractions) or 'no level'} noise (the "never excited" of the issue).
 """)
     fig, axes = figure(1, 3, width_in=11.0, height_in=3.6)
     for ax, (k, lab, unit) in zip(axes, (("a1", "a1", "%"), ("a0", "a0", "%"), ("delay_s", "delay", "samples"))):
@@ -330,16 +286,7 @@ freezes for the whole record at {', '.join(f'{_pc(f)} %' for f in frozen) or 'no
 def _noisy_spring(report, noisy, sc):
     """The spring change at 10 % output noise."""
     report.section(f"Spring change at {_pc(noisy.noise_fraction)} % output noise")
-    rows = []
-    for name, tr in noisy.runs.items():
-        c, w = noisy.convergence_s[name], noisy.max_error_after[name]
-        rows.append({"estimator": name, "updated (%)": 100 * tr.excited_fraction,
-                     "a0 settles (s)": c["a0"], "a1 settles (s)": c["a1"], "delay settles (s)": c["delay_s"],
-                     f"max a0 error after {noisy.settle_s:g} s (%)": 100 * w["a0"],
-                     f"max a1 error after {noisy.settle_s:g} s (%)": 100 * w["a1"],
-                     f"max delay error after {noisy.settle_s:g} s (ms)": 1e3 * w["delay_s"],
-                     "detected changes (s)": ", ".join(f"{t:.2f}" for t in tr.change_times_s) or "none"})
-    report.table(rows, digits=3)
+    report.table(noisy_table(noisy), digits=3)
     iv_tr = noisy.runs["iv"]
     report.text(f"""
 The spring-change run of the first section (the full knee: cable mode, friction) with white noise of
@@ -377,11 +324,9 @@ the restart lets a0 settle within {noisy.convergence_s['iv']['a0']:.2f} s.
 
 
 def _emps(report, em):
-    s, tr, b = em.summary, em.tracking, em.batch
+    tr, b, ef = em.tracking, em.batch, emps_facts(em)
     report.section("The EMPS record, online")
-    report.table([{"parameter": f"{k} ({u})", "online (end of record)": s[k], "batch IDIM-LS": getattr(b, k),
-                   "published IDIM-LS": EMPS_PUBLISHED[k], "online − batch (%)": s["difference_from_batch_percent"][k]}
-                  for k, u in (("mass", "kg"), ("damping", "N·s/m"), ("coulomb", "N"), ("offset", "N"))], digits=5)
+    report.table(ef.table, digits=5)
     est = OnlinePhysical(dt_s=tr.dt_s, stiffness=False)  # the options emps_online ran with (the defaults)
     report.text(f"""
 `OnlinePhysical` (a {est.cutoff_hz:g} Hz state-variable filter gives the filtered position and
@@ -396,20 +341,18 @@ reversal, raises {len(tr.change_times_s)} alarm(s). The difference to the batch 
 """)
     fig, axes = figure(3, 1, sharex=True, height_in=7.0)
     ee, frozen = tr.estimates, tr.diagnostics["frozen"].to_numpy()
-    span = 0.3  # each panel shows the batch value ± 30 %
-    outside = np.zeros(len(ee), dtype=bool)
+    span = ef.span  # each panel shows the batch value ± 30 %
     panels = (("mass", "M (kg)"), ("damping", "Fv (N·s/m)"), ("coulomb", "Fc (N)"))
     for ax, (k, label) in zip(axes, panels):
         # shaded in every panel: the freeze holds all three estimates
         shade_where(ax, tr.diagnostics["time"], frozen, label="frozen (not excited)")
         v = getattr(b, k)
-        outside |= np.abs(ee[k].to_numpy(dtype=float) / v - 1.0) > span
         ax.plot(ee["time"], ee[k], label="online")
         tolerance_band(ax, v, tol=em.settle_tol, label=f"±{_pc(em.settle_tol)} %", line_label="batch IDIM-LS")
         ax.set_ylim(v * (1 - span), v * (1 + span))
     time_panels(axes, ylabels=[p[1] for p in panels], title="EMPS (real data), recursive inverse dynamics")
     place_legend(axes[0], fontsize=7, ncol=2)
-    t_out = float(ee["time"].to_numpy()[outside].max()) if outside.any() else None
+    t_out = ef.last_outside_s
     report.figure(fig, "emps", "Online mass, viscous and Coulomb friction of the EMPS axis against the batch estimate "
                   f"(each panel: the batch value ± {100 * span:.0f} %, its ±{_pc(em.settle_tol)} % band grey; shaded "
                   "orange: the estimator frozen, not excited)"
@@ -419,52 +362,32 @@ reversal, raises {len(tr.change_times_s)} alarm(s). The difference to the batch 
 def _physical_noise(report, kp, em):
     """Issue 13 for the recursive inverse dynamics: rls against IDIM-IV under position noise, and the EMPS check."""
     report.section("Position noise: the recursive inverse dynamics, rls against IDIM-IV")
-    pts, ref = kp.points, kp.reference
-    rows = []
-    for p in pts:
-        row = {"estimator": p.estimator, "noise (% of std q)": 100 * p.noise_fraction,
-               "updated (%)": 100 * p.updated_fraction}
-        for k, lab in (("mass", "M"), ("damping", "Fv"), ("coulomb", "Fc"), ("stiffness", "K")):
-            row[f"{lab} bias (%)"] = 100 * p.bias[k]
-            row[f"{lab} scatter (%)"] = 100 * p.scatter[k]
-        rows.append(row)
-    report.table(rows, digits=2)
-    iv = [p for p in pts if p.estimator == "iv" and p.noise_fraction > 0]
-    rls = [p for p in pts if p.estimator == "rls" and p.noise_fraction > 0]
-    worst_iv = max(abs(p.bias[k] - pts[0].bias[k]) for p in iv for k in ("mass", "stiffness"))
-    iv0 = next(p for p in pts if p.estimator == "iv" and p.noise_fraction == 0)
-    r10 = next(p for p in rls if p.noise_fraction == NOISE_FRACTION)
-    top = max(p.noise_fraction for p in pts)
-    fc_top = min(p.scatter["coulomb"] for p in pts if p.noise_fraction == top)
-    mostly_frozen = [p.noise_fraction for p in rls if p.updated_fraction < 0.5]
+    f, pts, ref = physical_noise_facts(kp, em, noise_fraction=NOISE_FRACTION), kp.points, kp.reference
+    report.table(f.table, digits=2)
+    (lo, top), r10 = f.iv_noise_range, f.rls_bias_at
     report.text(f"""
 The built-in knee record (`datasets/knee_multisine_5_30hz`: the full plant, cable mode and stiction; the
 physical model is its motor-side reduction), force = {kp.input_gain_nm_per_a:g} N·m/A × current, the encoder angle with white
-noise of {_pc(min(p.noise_fraction for p in iv))}-{_pc(top)} % of its standard deviation added, {pts[0].n_runs} seeds (the same noise for both
+noise of {_pc(lo)}-{_pc(top)} % of its standard deviation added, {pts[0].n_runs} seeds (the same noise for both
 estimators), the drive's {1e3 * kp.input_delay_s:g} ms delay given; the final estimates of `OnlinePhysical` (`physical_noise_sweep`)
 against the batch IDIM-LS of the record as it is (M {ref['mass']:.5g} kg·m², Fv {ref['damping']:.4g} N·m·s/rad,
 Fc {ref['coulomb']:.4g} N·m, K {ref['stiffness']:.4g} N·m/rad). **rls** (the equation-error fit): M and K
 shrink with the noise's variance (errors in variables: the filtered q'' and q carry the noise), by
-{-100 * r10.bias['mass']:.0f} % and {-100 * r10.bias['stiffness']:.0f} % at {_pc(NOISE_FRACTION)} %; its monitor freezes it for most of the record at
-{', '.join(f'{_pc(f)} %' for f in mostly_frozen) or 'no level'}; its Fc is a noisy sign's (an attenuated sign on average). **iv** (IDIM-IV,
+{-100 * r10['mass']:.0f} % and {-100 * r10['stiffness']:.0f} % at {_pc(f.noise_fraction)} %; its monitor freezes it for most of the record at
+{', '.join(f'{_pc(x)} %' for x in f.rls_mostly_frozen) or 'no level'}; its Fc is a noisy sign's (an attenuated sign on average). **iv** (IDIM-IV,
 what `workbench track --model physical` runs: the instruments are the regressors of the current model
 simulated on the measured force, so they carry none of the noise; the Coulomb column is the simulated
-velocity's sign in both): M and K move by at most {100 * worst_iv:.2f} % from their noise-free values at any
+velocity's sign in both): M and K move by at most {100 * f.iv_worst_shift:.2f} % from their noise-free values at any
 level, their scatter grows linearly with the noise. Its noise-free offset from the batch values (Fc
-{100 * iv0.bias['coulomb']:.1f} %) is the auxiliary model's: its velocity reversals are not exactly the plant's. At {_pc(top)} %
-Fc scatters by at least {100 * fc_top:.0f} % for both, and iv's monitor
+{100 * f.iv_noise_free_coulomb_bias:.1f} %) is the auxiliary model's: its velocity reversals are not exactly the plant's. At {_pc(top)} %
+Fc scatters by at least {100 * f.top_coulomb_scatter:.0f} % for both, and iv's monitor
 holds the estimator until its memory's information determines M, Fv and K (the updated share). Chosen
 over bias-compensated least squares: the dominant error is the sign(q') column's, a nonlinear function
 of the noise that no variance correction removes (the attenuation of E[sign(v + n)]).
 """)
-    rls_e, iv_e = em.summary, em.iv
-    rows = [{"EMPS parameter": k, "published IDIM-LS": EMPS_PUBLISHED[k], "rls": rls_e[k],
-             "rls − published (%)": 100 * (rls_e[k] / EMPS_PUBLISHED[k] - 1), "iv": iv_e[k],
-             "iv − published (%)": 100 * (iv_e[k] / EMPS_PUBLISHED[k] - 1)} for k in ("mass", "damping", "coulomb", "offset")]
-    report.table(rows, digits=5)
-    worst = max(max(abs(r["rls − published (%)"]), abs(r["iv − published (%)"])) for r in rows[:3])
+    report.table(f.emps_table, digits=5)
     report.text(f"""
-The EMPS record (closed loop, encoder noise small): rls and iv both within {worst:.1f} % of the published
+The EMPS record (closed loop, encoder noise small): rls and iv both within {f.emps_worst_percent:.1f} % of the published
 IDIM-LS for mass, damping and Coulomb friction. The auxiliary model runs open loop on the measured force
 (the controller is not known to `track`); for a free axis its velocity is stable and the model without K
 does not use the drifting position. A closed-loop record with large position noise would need the loop
@@ -488,10 +411,7 @@ the {1e3 * sc.tracking.dt_s:g} ms sample period; with the equation-error RLS {be
 the RLS bank's update against peers doing the same updates (exponential forgetting, answers checked
 equal to rounding before timing):
 """)
-        report.table([{"update of one sample": k, "median (µs)": v["median_us_per_sample"],
-                       "99th percentile (µs)": v["p99_us_per_sample"], "margin vs sample period": v["realtime_margin"],
-                       "× workbench bank": v["ratio_to_workbench_exponential"]}
-                      for k, v in bench.get("bank_update", {}).items()], digits=3)
+        report.table(bench_table(bench), digits=3)
         report.text("The bank is one vectorised square-root update for all candidates; a loop of small numpy "
                     "problems, of padasip filters or of plain-float updates pays the per-call overhead once per "
                     "candidate. Plain floats are used where they win: the scalar prefilter and the bookkeeping.")
@@ -521,10 +441,11 @@ def build(report, *, seed):
     except (OSError, ValueError):
         bench = None
 
-    _intro(report, sc, p_after)
+    sf = spring_facts(sc)
+    _intro(report, sc, sf, p_after)
     if warnings:
         report.text("Warnings: " + " ".join(f"warning: {w}." for w in warnings))
-    _spring(report, sc, p_before, p_after)
+    _spring(report, sc, sf, p_before, p_after)
     _schemes(report, schemes)
     _windup(report, wu)
     _operating(report, op, sc, p_before)
@@ -534,18 +455,8 @@ def build(report, *, seed):
     _emps(report, em)
     _physical_noise(report, kp, em)
     _cost(report, bench, sc, em)
-    report.results.update({
-        "spring_change": sc.summary, "delay_step": dl.summary, "emps": em.summary, "operating_motion": op.summary,
-        "schemes": scheme_rows(schemes), "noise_sweep": [dataclasses.asdict(p) for p in sweep.points],
-        "physical_noise_sweep": {"reference": kp.reference, "points": [dataclasses.asdict(p) for p in kp.points],
-                                 "emps_iv": em.iv},
-        "noisy_spring_change": {"noise_fraction": noisy.noise_fraction, "noise_std_m": noisy.noise_std,
-                                "convergence_s": noisy.convergence_s, "max_error_after_settling": noisy.max_error_after,
-                                "excited_fraction": {k: v.excited_fraction for k, v in noisy.runs.items()},
-                                "detected_change_times_s": {k: list(v.change_times_s) for k, v in noisy.runs.items()},
-                                "output_noise_std_estimate_m": noisy.runs["iv"].output_noise_std},
-        "windup_trace_growth": wu.trace_growth, "windup_frozen_at_s": wu.traces["exponential + monitor freeze"].frozen_at_s,
-        "settle_tolerance": SETTLE_TOL, "delay_tolerance_s": DELAY_TOL_S})
+    report.results.update(online_results(sc=sc, schemes=schemes, wu=wu, op=op, dl=dl, sweep=sweep, noisy=noisy, em=em,
+                                         kp=kp))
 
 
 if __name__ == "__main__":

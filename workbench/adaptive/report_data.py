@@ -15,6 +15,7 @@ from collections.abc import Sequence
 from dataclasses import dataclass
 
 import numpy as np
+import pandas as pd
 
 from ..control.lqg import REPORT_WEIGHTS
 from ..control.robustness import loop_stable, sine_reference
@@ -26,7 +27,8 @@ from .supervisor import Supervisor
 
 __all__ = ["ProtocolFacts", "protocol_facts", "TuningBest", "tuning_best", "Unstable", "Stability",
            "stability_summary", "VsBaseline", "ControllerTally", "AgainstBaseline", "against_baseline", "Course",
-           "TimeCourse", "time_course"]
+           "TimeCourse", "time_course", "StudyTables", "study_tables", "verdict_table", "ErrorBars", "error_bars",
+           "empirical_cdf"]
 
 
 _SUP = inspect.signature(Supervisor.__init__).parameters
@@ -295,3 +297,114 @@ def time_course(res: StudyResult, *, scenario_name: str = "spring_change",
     t = np.arange(int(round(cfg.duration_s / DT_S))) * DT_S
     return TimeCourse(scenario=scenario_name, seed=seed[0], design_spring_n_per_m=design_p.spring_stiffness_n_per_m,
                       plant_spring_n_per_m=plants[0].spring_stiffness_n_per_m, t=t, courses=tuple(courses))
+
+
+# --- the report's tables (DataFrames; the script only renders them) ------------------------------------------
+
+def _ci(lo_hi, fmt: str = ".3g") -> str:
+    return f"[{lo_hi[0]:{fmt}}, {lo_hi[1]:{fmt}}]"
+
+
+@dataclass(frozen=True, eq=False)
+class StudyTables:
+    """The ``adaptive-vs-lqg`` report's tables: the tuning candidates (None without tuning), the cells
+    (mean and interval per scenario and controller, intervals as ``[lo, hi]`` text), the paired
+    differences against each fixed baseline."""
+
+    tuning: pd.DataFrame | None
+    cells: pd.DataFrame
+    paired: pd.DataFrame
+
+
+def study_tables(res: StudyResult, *, level: float) -> StudyTables:
+    """The tuning, per-cell and paired-difference tables of a study.
+
+    Parameters
+    ----------
+    res : StudyResult
+    level : float
+        The intervals' confidence level (for the column names; :attr:`ProtocolFacts.level`).
+
+    Returns
+    -------
+    StudyTables
+    """
+    pct = f"{100 * level:g} %"
+    tuning = None if not res.tuning else pd.DataFrame([
+        {"controller": r["controller"],
+         "γ": str(tuple(r["gamma"])) if isinstance(r["gamma"], (tuple, list)) else r["gamma"],
+         "σ (1/s)": r["sigma"], "score": r["score"], "fell back": r["fell_back_fraction"], "runs": r["n_runs"]}
+        for r in res.tuning.table])
+    cells = pd.DataFrame([{"scenario": c.scenario, "controller": c.controller, "n": c.n,
+                           "RMS error (mm)": c.rms_error_mm_mean, f"{pct} CI (mm)": _ci(c.rms_error_mm_ci95),
+                           "peak torque max (N·m)": c.peak_torque_nm_max,
+                           "torque rate RMS (N·m/s)": c.torque_rate_rms_mean, f"{pct} CI": _ci(c.torque_rate_rms_ci95),
+                           "LQR cost": c.lqr_cost_mean, f"LQR {pct} CI": _ci(c.lqr_cost_ci95),
+                           "interventions": c.interventions_mean, "fell back": c.fell_back_fraction,
+                           "stable": c.stable_fraction} for c in res.cells])
+    paired = pd.DataFrame([{"scenario": p.scenario, "controller": p.controller, "baseline": p.baseline,
+                            "Δ RMS error (mm)": p.diff_mm_mean, f"{pct} CI (mm)": _ci(p.diff_ci95),
+                            "verdict": p.verdict} for p in res.paired])
+    return StudyTables(tuning=tuning, cells=cells, paired=paired)
+
+
+def verdict_table(vs: AgainstBaseline) -> pd.DataFrame:
+    """One row per scenario, one column per adaptive controller: its verdict against the baseline.
+
+    Parameters
+    ----------
+    vs : AgainstBaseline
+
+    Returns
+    -------
+    pandas.DataFrame
+    """
+    ctrls = [t.controller for t in vs.tallies]
+    return pd.DataFrame([{"scenario": s, **{c: vs.item(s, c).verdict for c in ctrls}} for s in vs.scenarios])
+
+
+@dataclass(frozen=True)
+class ErrorBars:
+    """One controller's RMS error (mm) per scenario: mean and the interval's ends."""
+
+    controller: str
+    mean_mm: np.ndarray
+    lo_mm: np.ndarray
+    hi_mm: np.ndarray
+
+
+def error_bars(res: StudyResult, scenarios: Sequence[str], controllers: Sequence[str]) -> tuple[ErrorBars, ...]:
+    """Mean and interval of the RMS error of each controller on each scenario (in that order).
+
+    Parameters
+    ----------
+    res : StudyResult
+    scenarios, controllers : sequence of str
+
+    Returns
+    -------
+    tuple of ErrorBars
+    """
+    out = []
+    for ctl in controllers:
+        cs = [res.cell(s, ctl) for s in scenarios]
+        lo, hi = np.array([c.rms_error_mm_ci95 for c in cs]).T
+        out.append(ErrorBars(controller=ctl, mean_mm=np.array([c.rms_error_mm_mean for c in cs]), lo_mm=lo, hi_mm=hi))
+    return tuple(out)
+
+
+def empirical_cdf(res: StudyResult, controller: str, *, scenario_name: str = "population") -> tuple[np.ndarray, np.ndarray]:
+    """The sorted RMS errors (mm) of one controller's runs on one scenario and the fraction of runs ≤ each.
+
+    Parameters
+    ----------
+    res : StudyResult
+    controller : str
+    scenario_name : str, optional
+
+    Returns
+    -------
+    errors_mm, fraction : ndarray
+    """
+    e = np.sort(1e3 * res.runs[(scenario_name, controller)].rms_error_m)
+    return e, np.arange(1, e.size + 1) / e.size
