@@ -4,6 +4,8 @@
 :func:`tuning_best`, :func:`stability_summary`, :func:`against_baseline` (verdicts, tallies,
 gentleness and fallbacks against one fixed baseline) and :func:`time_course` (one scenario's
 runs kept in full, with the adapted gains), each a frozen result.
+The report's tables: :func:`study_tables` and :func:`verdict_table` (DataFrames); its figures'
+data: :func:`error_bars` and :func:`empirical_cdf`.
 """
 
 from __future__ import annotations
