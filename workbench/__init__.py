@@ -15,9 +15,9 @@ signals      multisines (random/Schroeder phase, full/odd/random-odd grid), PRBS
 data         experiment records: CSV + JSON sidecar, validation with one-line errors
 matfile      MATLAB .mat records (the EMPS files, generic signal variables) read into the same Record
 synth        synthetic knee records and the built-in datasets (``workbench dataset``)
-ident/       identification: frf, arx, sopdt, physical, idim, free_decay, narx, emps, identify, validate, study
+ident/       identification: frf, arx, sopdt, physical, idim, free_decay, narx, emps, identify, validate, study, report_data
 control/     baseline control: lqg, lqg_kf, pid, analysis, robustness, retune, study
-online/      online estimation: rls, iv, monitor, sopdt, physical, track (``workbench track``), study, studies
+online/      online estimation: rls, iv, monitor, sopdt, physical, track (``workbench track``), study, studies, report_data
 adaptive/    adaptive layer: laws, mrac, self_tuning, supervisor, faults, scenarios, study, report_data
 kernel       the closed loop compiled with numba (report LQG, lqg_kf, PID, the MRAS layers under their
              supervisor), equal to ``sim``

@@ -11,6 +11,7 @@ emps      the EMPS benchmark's closed loop (validation of identified models on r
 identify  one call from a record to a flat summary (the ``workbench identify`` command)
 validate  a saved model simulated free-run on another record (the ``workbench validate`` command)
 study     the identification studies (EMPS, SOPDT/ARX with Monte Carlo, free-run validation) the experiments present
+report_data  what the emps report states: parameter, sensitivity and validation tables, the friction characteristic
 """
 
 # The entry points, importable from here (``from workbench.ident import ...``); each module
