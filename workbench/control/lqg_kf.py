@@ -58,7 +58,8 @@ from ..params import DT_S, KneeParams, ReducedParams, reduce
 from ..sim import zoh
 from .lqg import REPORT_WEIGHTS, LqgDesign, lqg_design
 
-__all__ = ["KalmanDesign", "kalman_design", "KalmanLqgController", "lqg_kf", "DEFAULT_PROCESS_TORQUE_NM"]
+__all__ = ["KalmanDesign", "kalman_design", "KalmanLqgController", "BatchedKalmanLqg", "lqg_kf",
+           "DEFAULT_PROCESS_TORQUE_NM"]
 
 #: Std of the unmodelled torque per sample (N·m); see the module docstring for why.
 DEFAULT_PROCESS_TORQUE_NM = 5e-4
@@ -217,3 +218,143 @@ def lqg_kf(params: KneeParams, *, dt_s: float = DT_S, process_torque_nm: float =
     """The ``lqg_kf`` baseline designed on ``params`` (its torque limit and current gain)."""
     kd = kalman_design(params, dt_s=dt_s, process_torque_nm=process_torque_nm, reduced=reduced)
     return KalmanLqgController(kd, torque_per_amp_nm=params.torque_per_amp_nm, torque_limit_nm=params.torque_limit_nm)
+
+
+class BatchedKalmanLqg:
+    """N :class:`KalmanLqgController` with per-scenario designs, stepped together (one ``step`` for all).
+
+    The self-tuning LQG's controllers: every scenario has its own :class:`KalmanDesign`
+    (model, Kalman gain, LQR gains, whole-sample delay m), stacked into (N, n, n) and (N, n)
+    arrays; the delays differ, so the torque history is one (N, M+1) buffer, M the largest m,
+    scenario i reading its last m_i + 1 columns (the predictor's weights are zero-padded in
+    front). The torque constant, the torque limit and the reference rate limit are shared.
+    Each scenario's output equals its own :class:`KalmanLqgController`'s to rounding
+    (``tests/adaptive/test_self_tuning_batched.py``).
+
+    Parameters
+    ----------
+    designs : sequence of KalmanDesign
+        One per scenario, all with the same ``dt_s`` and state size.
+    torque_per_amp_nm, torque_limit_nm, reference_rate_limit_m_per_s : float
+        As :class:`KalmanLqgController`.
+    """
+
+    def __init__(self, designs, *, torque_per_amp_nm: float, torque_limit_nm: float = np.inf,
+                 reference_rate_limit_m_per_s: float = np.inf):
+        designs = list(designs)
+        if not designs:
+            raise ValueError("BatchedKalmanLqg needs at least one design")
+        self.dt_s = designs[0].dt_s
+        if any(d.dt_s != self.dt_s or d.phi.shape != designs[0].phi.shape for d in designs):
+            raise ValueError("BatchedKalmanLqg: every design must have the same dt_s and state size")
+        self.n = len(designs)
+        self.gain = float(torque_per_amp_nm)
+        self.limit = float(torque_limit_nm)
+        self.rate = float(reference_rate_limit_m_per_s) * self.dt_s
+        nx = designs[0].phi.shape[0]
+        n = self.n
+        self.designs = designs
+        self.phi = np.empty((n, nx, nx))
+        self.gam = np.empty((n, nx))
+        self.c = np.empty((n, nx))
+        self.L = np.empty((n, nx))
+        self.phi_m = np.empty((n, nx, nx))
+        self.K = np.empty((n, 1, nx))
+        self.Kdc = np.empty(n)
+        self.m = np.zeros(n, dtype=int)
+        self._rows = np.arange(n)
+        # transposed views, as the per-scenario controller multiplies by phi.T, phi_m.T, K.T
+        self._phi_t = self.phi.transpose(0, 2, 1)
+        self._phi_m_t = self.phi_m.transpose(0, 2, 1)
+        self._k_t = self.K.transpose(0, 2, 1)
+        self._pred = [np.zeros((nx, 0))] * n  # per scenario: the weights (n, m) of u[k-m..k-1]
+        self._group_cache = None
+        self.x_hat = np.zeros((n, nx))
+        self.buf = np.zeros((n, 1))
+        for i, d in enumerate(designs):
+            self._set(i, d)
+        self.reset()
+
+    def reset(self, n_scenarios: int | None = None) -> None:
+        """Zero the state (``n_scenarios``, if given, must be the number of designs)."""
+        if n_scenarios is not None and n_scenarios != self.n:
+            raise ValueError(f"BatchedKalmanLqg holds {self.n} designs, reset for {n_scenarios} scenarios")
+        self.x_hat = np.zeros_like(self.x_hat)
+        self.buf = np.zeros_like(self.buf)
+        self.r_f = np.zeros(self.n)
+
+    def _set(self, i: int, design: KalmanDesign) -> None:
+        # the matrices KalmanLqgController.__init__ builds
+        ref = KalmanLqgController(design, torque_per_amp_nm=self.gain)
+        m = ref.m
+        extra = m + 1 - self.buf.shape[1]
+        if extra > 0:  # widen the padded buffer: zeros in front, older than any scenario reads
+            self.buf = np.concatenate([np.zeros((self.n, extra)), self.buf], axis=1)
+        self.designs[i] = design
+        self.phi[i], self.gam[i], self.c[i], self.L[i] = design.phi, design.gam[:, 0], design.c[0], design.L[:, 0]
+        self.phi_m[i] = ref.phi_m
+        self.K[i], self.Kdc[i] = ref.K, ref.Kdc
+        self.m[i] = m
+        self._pred[i] = ref.pred_w
+        self._group_cache = None
+
+    def _groups(self):
+        """Per delay m present: (m, its scenarios or None for all, their stacked weights transposed (n_g, m, n)); cached."""
+        if self._group_cache is None:
+            ms = np.unique(self.m)
+            groups = []
+            for m in ms:
+                idx = np.flatnonzero(self.m == m)
+                w = np.stack([self._pred[i] for i in idx])  # (n_g, n, m), each as the per-scenario (n, m)
+                groups.append((int(m), None if idx.size == self.n else idx, w.transpose(0, 2, 1)))
+            self._group_cache = groups
+        return self._group_cache
+
+    def scenario(self, i: int) -> KalmanLqgController:
+        """Scenario i as a :class:`KalmanLqgController` with a copy of its state (for inspection)."""
+        c = KalmanLqgController(self.designs[i], torque_per_amp_nm=self.gain, torque_limit_nm=self.limit,
+                                reference_rate_limit_m_per_s=self.rate / self.dt_s)
+        c.reset(1)
+        c.x_hat = self.x_hat[i:i + 1].copy()
+        c.buf = self.buf[i:i + 1, self.buf.shape[1] - c.m - 1:].copy()
+        c.r_f = self.r_f[i:i + 1].copy()
+        return c
+
+    def replace(self, i: int, design: KalmanDesign) -> None:
+        """Scenario i runs on ``design`` from the next sample on, bumplessly.
+
+        As the per-scenario self-tuning LQG's retune: the state estimate and the filtered
+        reference carry over, and so do the last min(m_old, m_new) + 1 torques; a longer new
+        delay reads zeros before them.
+        """
+        keep = min(int(self.m[i]), design.m) + 1
+        self._set(i, design)
+        self.buf[i, :self.buf.shape[1] - keep] = 0.0
+
+    def step(self, r: np.ndarray, y: np.ndarray) -> np.ndarray:
+        """One sample for every scenario: r (N,), y (N, ny) with the LVDT in column 0; returns the current (A), (N,)."""
+        # Every product has the per-scenario controller's shapes and memory layout, stacked
+        # (N, 1, n) @ (N, n, n) and so on: numpy's matmul then makes the same BLAS call per
+        # scenario as KalmanLqgController.step does, so the two agree to the last bit.
+        if np.isfinite(self.rate):
+            self.r_f = self.r_f + np.clip(r - self.r_f, -self.rate, self.rate)
+        else:
+            self.r_f = np.array(r, dtype=float)
+        y_lvdt = np.asarray(y, dtype=float)[:, 0]
+        big = self.buf.shape[1] - 1
+        # time update with the torque that acted, u[k-1-m_i]: column big - m_i of the padded buffer
+        acted = self.buf[self._rows, big - self.m]
+        x_prior = np.matmul(self.x_hat[:, None, :], self._phi_t)[:, 0] + acted[:, None] * self.gam
+        innov = y_lvdt - np.matmul(x_prior[:, None, :], self.c[:, :, None])[:, 0, 0]
+        self.x_hat = x_prior + innov[:, None] * self.L
+        x_p = np.matmul(self.x_hat[:, None, :], self._phi_m_t)[:, 0]
+        # the commands in flight, u[k-m_i .. k-1], weighted: one product per delay present
+        for m, idx, w_t in self._groups():
+            if idx is None:
+                x_p = x_p + np.matmul(self.buf[:, None, big - m + 1:], w_t)[:, 0]
+            else:
+                x_p[idx] = x_p[idx] + np.matmul(self.buf[idx][:, None, big - m + 1:], w_t)[:, 0]
+        tau = np.clip(-np.matmul(x_p[:, None, :], self._k_t)[:, 0, 0] + self.Kdc * self.r_f, -self.limit, self.limit)
+        self.buf[:, :-1] = self.buf[:, 1:]
+        self.buf[:, -1] = tau
+        return tau / self.gain

@@ -467,3 +467,19 @@ def iv_rank_ok(zz, rtol):
             c[i, j] = zz[i, j] * (s[i] * s[j])
     w = np.linalg.eigvalsh(c)
     return w[0] > rtol * w[n - 1]
+
+
+@nb.njit(**_JIT)
+def sopdt_rls_batch_step(u, y, phi, zrow, fs, ks, sos, zi, cs, ubuf, cand, tap_scale, freeze, best, aug, ist, c,
+                         trace, room, q_sqrt_t, work, e_best):
+    """:func:`sopdt_rls_sample_step` for N independent estimators of the same settings, in one call.
+
+    Every per-scenario argument has a leading axis N (``u``, ``y``, ``freeze``, ``best`` (N,);
+    ``phi`` (N, B, 5), ``zrow`` (N, B, 6), ``fs``, ``ks``, ``ubuf``, the bank's ``aug``, ``ist``,
+    ``trace``, ``room``, ``work``); the filter, scales, candidates and the bank's constants are
+    shared. Scenario s does exactly what its own estimator's call would; ``e_best[s]`` its error.
+    """
+    for s in range(u.shape[0]):
+        e_best[s] = sopdt_rls_sample_step(u[s], y[s], phi[s], zrow[s], fs[s], ks[s], sos, zi, cs, ubuf[s], cand,
+                                          tap_scale, freeze[s], best[s], aug[s], ist[s], c, trace[s], room[s],
+                                          q_sqrt_t, work[s])

@@ -120,11 +120,11 @@ import scipy.signal
 from ..errors import FitError
 from ..params import REPORT_SOPDT, Z95, KneeParams, Sopdt, retuned_build
 from .iv import BlockIv
-from .monitor import ExcitationMonitor, InformationMonitor, WindowedInformation
+from .monitor import _SINGULAR_RTOL, ExcitationMonitor, InformationMonitor, WindowedInformation
 from .rls import SCHEMES, RlsBank, check_engine, compiled
 
-__all__ = ["SopdtEstimate", "StartScales", "OnlineSopdt", "ESTIMATORS", "start_scales", "discrete_to_sopdt",
-           "sopdt_to_regression", "to_physical"]
+__all__ = ["SopdtEstimate", "StartScales", "OnlineSopdt", "BatchedOnlineSopdt", "ESTIMATORS", "start_scales",
+           "discrete_to_sopdt", "sopdt_to_regression", "to_physical"]
 
 #: ``estimator=`` of :class:`OnlineSopdt`: ``rls`` the equation-error RLS bank (biased by output noise),
 #: ``iv`` the recursive instrumental variables (:mod:`workbench.online.iv`).
@@ -1049,3 +1049,230 @@ def to_physical(model: Sopdt | SopdtEstimate, *, stiffness_nm_per_rad: float | N
         p = p.with_spring(spring)
     return physical_from_sopdt(m, stiffness_nm_per_rad=stiffness_nm_per_rad, spring_n_per_m=spring_n_per_m,
                                input_gain_nm_per_a=input_gain_nm_per_a, params=p)
+
+
+class BatchedOnlineSopdt:
+    """N :class:`OnlineSopdt` (estimator ``rls``, compiled engine) of the same settings, advanced together.
+
+    For N scenarios in lockstep (a sweep, the self-tuning LQG): every per-estimator array
+    (prefilter states, input ring, the RLS bank's ``[S | θ]``, the windowed information,
+    the excitation monitor's noise floor and decision) gets a leading axis N, one compiled
+    call (:func:`workbench.online._kernels.sopdt_rls_batch_step`) does every scenario's
+    sample, and the per-block work (ranking the candidates, the monitor's assessment) is
+    vectorised over the scenarios. Scenario i's estimate equals that of an
+    :class:`OnlineSopdt` with the same keyword arguments fed scenario i's samples, to
+    rounding (``tests/online/test_sopdt_batched.py``).
+
+    Parameters
+    ----------
+    n_scenarios : int
+        N.
+    **options
+        :class:`OnlineSopdt`'s keyword arguments. Not supported here (ValueError):
+        ``estimator="iv"``, ``engine="numpy"``, an ``excitation_window_s`` other than the
+        selection window.
+    """
+
+    def __init__(self, n_scenarios: int, **options):
+        if isinstance(n_scenarios, bool) or not isinstance(n_scenarios, (int, np.integer)) or n_scenarios < 1:
+            raise ValueError(f"n_scenarios must be an integer >= 1, got {n_scenarios!r}")
+        if options.get("estimator", "rls") != "rls" or options.get("engine", "compiled") != "compiled":
+            raise ValueError("BatchedOnlineSopdt runs estimator 'rls' on the compiled engine only")
+        ref = OnlineSopdt(**options)  # the settings, checked, and every state array at its start
+        if ref._monitor_window is not ref._window:
+            raise ValueError("BatchedOnlineSopdt: excitation_window_s must equal selection_window_s")
+        self.n = n = int(n_scenarios)
+        self.reference = ref
+        self.dt_s, self.candidates, self.freeze = ref.dt_s, ref.candidates, ref.freeze
+        self.check_every = ref.check_every
+        self._assess_at = ref._assess_at
+        self._scale, self._b0_unit = ref._scale, ref._b0_unit
+        self._k = compiled()
+
+        def stack(a):
+            return np.ascontiguousarray(np.broadcast_to(a, (n,) + np.shape(a)))
+
+        self._fs, self._ks, self._ubuf, self._phi = stack(ref._fs), stack(ref._ks), stack(ref._ubuf), stack(ref._phi)
+        aug, ist, self._c, trace, room, self._q_arg, work = ref._bank_state
+        self._aug, self._ist, self._trace, self._room, self._work = (stack(a) for a in (aug, ist, trace, room, work))
+        self._consts = (ref._sos_arr, ref._zi_arr, ref._cs)
+        self._cand, self._tap_scale = ref._cand, ref._tap_scale
+        self._zrow_idle = stack(ref._zrow_idle)
+        self._warmup = ref._warmup
+        self._seen = 0
+        # the windowed information (one window ranks the candidates and feeds the monitor)
+        w = ref._window
+        self._block, self._rho, self._wts = w.block, w.rho, w._w
+        b = self.candidates.size
+        self._z = np.empty((w.block, n, b, _N + 1))  # rows of a block, (N, B, 6) each: contiguous for the kernel
+        self._r = np.zeros((n, b, _N + 1, _N + 1))
+        self._fill, self._weight = 0, 0.0
+        self._count = 0
+        self.best = np.full(n, ref._best, dtype=np.int64)
+        self.frozen = np.ones(n, dtype=bool)
+        self.residuals = np.full((n, b), math.inf)
+        self.last_error = np.full(n, math.nan)
+        # the monitor (an ExcitationMonitor on a reference θ: its yardstick is a constant)
+        mon = ref.monitor
+        self._mon = mon
+        scale = np.abs(mon.scale_combinations @ np.asarray(mon.reference_theta(), dtype=float))
+        self._mon_scale = scale if not mon._default_combinations else None
+        self.level = np.full(n, math.inf)
+        self.excited = np.zeros(n, dtype=bool)
+        self.noise_variance = np.full(n, math.nan)
+
+    # --- per sample ------------------------------------------------------------------------
+    def update(self, u: np.ndarray, y: np.ndarray) -> np.ndarray:
+        """One sample of every scenario, ``u`` and ``y`` (N,); returns the best candidates' errors (N,) (NaN: start-up)."""
+        u = np.ascontiguousarray(u, dtype=float)
+        y = np.ascontiguousarray(y, dtype=float)
+        if u.shape != (self.n,) or y.shape != (self.n,):
+            raise ValueError(f"u and y must have shape ({self.n},), got {u.shape} and {y.shape}")
+        if not (np.all(np.isfinite(u)) and np.all(np.isfinite(y))):
+            raise ValueError("non-finite sample")
+        sos, zi, cs = self._consts
+        kern = self._k.sopdt_rls_batch_step
+        e = self.last_error
+        if self._seen < self._warmup:  # all scenarios started together: the start-up is common
+            kern(u, y, self._phi, self._zrow_idle, self._fs, self._ks, sos, zi, cs, self._ubuf, self._cand,
+                 self._tap_scale, np.zeros(self.n, dtype=bool), np.zeros(self.n, dtype=np.int64), self._aug,
+                 self._ist, self._c, self._trace, self._room, self._q_arg, self._work, e)
+            self._seen += 1
+            e[:] = math.nan
+            return e.copy()
+        self._seen += 1
+        frozen = self.excited == False if self.freeze else np.zeros(self.n, dtype=bool)  # noqa: E712
+        if self._fill == self._block:
+            self._fold()
+        kern(u, y, self._phi, self._z[self._fill], self._fs, self._ks, sos, zi, cs, self._ubuf, self._cand,
+             self._tap_scale, frozen, self.best, self._aug, self._ist, self._c, self._trace, self._room, self._q_arg,
+             self._work, e)
+        self._fill += 1
+        self.frozen = frozen
+        self._count += 1
+        if self._count == self.check_every:
+            self._count = 0
+            self._rank()
+        elif self._count == self._assess_at:
+            self._assess()
+        return e.copy()
+
+    def _fold(self) -> None:
+        """:meth:`WindowedInformation._fold` of every scenario's window at once."""
+        k = self._fill
+        if k == 0:
+            return
+        z = self._z[:k]  # (k, N, B, 6)
+        w = self._wts[self._block - k:]
+        decay = self._rho**k
+        self._r *= decay
+        self._r += np.matmul(z.transpose(1, 2, 3, 0) * w, z.transpose(1, 2, 0, 3))
+        self._weight = decay * self._weight + float(w.sum())
+        self._fill = 0
+
+    def _rank(self) -> None:
+        """:meth:`OnlineSopdt._rank` of every scenario (the windowed residuals, the switch with hysteresis)."""
+        self._fold()
+        r = self._r
+        d = np.einsum("...ii->...i", r)
+        ridge = 1e-12 * np.maximum(d, 1e-300)
+        chol = np.linalg.cholesky(r + ridge[..., None] * np.eye(_N + 1))
+        res = chol[..., -1, -1] ** 2
+        self.residuals = res
+        rows = np.arange(self.n)
+        j = np.argmin(res, axis=1)
+        switch = ~self.frozen & (res[rows, j] < (1.0 - _SWITCH_MARGIN) * res[rows, self.best])
+        self.best = np.where(switch, j, self.best)
+        if self._assess_at == 0:
+            self._assess()
+
+    def _assess(self) -> None:
+        """:meth:`ExcitationMonitor.assess` of every scenario on its best candidate's window (as of the last fold).
+
+        The products keep the reference's shapes and memory layout, stacked ((5, 5) @ (5,) as
+        (N, 5, 5) @ (N, 5, 1) on the same strided column, the dot product as (N, 1, 5) @ (N, 5, 1)),
+        so numpy makes the same BLAS call per scenario, and the scalar steps (the power of the
+        noise floor) are done in Python floats as there: the decisions are the reference's.
+        """
+        mon, n = self._mon, _N
+        weight = self._weight
+        level = np.full(self.n, math.inf)
+        r_all = self._r[np.arange(self.n), self.best]  # (N, 6, 6), each as r[best] of one window
+        ryy = r_all[:, n, n]
+        diag = np.einsum("sii->si", r_all[:, :n, :n]).copy()
+        # the reference's early returns, in its comparisons (NaN compares as it does there)
+        ok = (ryy > 0) & ~np.any(diag <= 0, axis=1) if weight > n + 1 else np.zeros(self.n, dtype=bool)
+        idx = np.flatnonzero(ok)
+        if idx.size:
+            r_aug = r_all[idx]
+            dd = 1.0 / np.sqrt(diag[idx])
+            outer = dd[:, :, None] * dd[:, None, :]
+            w, v = np.linalg.eigh(r_aug[:, :n, :n] * outer)
+            regular = ~(w[:, 0] <= _SINGULAR_RTOL * w[:, -1])
+            idx, r_aug, w, v, outer = idx[regular], r_aug[regular], w[regular], v[regular], outer[regular]
+        if idx.size:
+            inv = np.matmul(v / w[:, None, :], v.transpose(0, 2, 1)) * outer
+            rpy = r_aug[:, :n, n:]  # (N, 5, 1): the column r_aug[:n, n] of each, strided as there
+            theta = np.matmul(inv, rpy)
+            fit = np.matmul(r_aug[:, None, :n, n], theta)[:, 0, 0]
+            gain = mon._noise_gain
+            nv_all = self.noise_variance
+            sigma2 = np.empty(idx.size)
+            for j, s in enumerate(idx.tolist()):  # a few float operations per scenario, as in the reference
+                ryy_s = float(ryy[s])
+                resid = max(ryy_s - float(fit[j]), 0.0)
+                sigma2_w = max(resid / max(weight - n, 1.0), 1e-24 * ryy_s / weight)
+                nv = float(nv_all[s])
+                if not math.isfinite(nv) or sigma2_w < nv:
+                    nv = sigma2_w
+                else:
+                    nv *= (sigma2_w / nv) ** gain
+                nv_all[s] = nv
+                sigma2[j] = min(sigma2_w, nv)
+            t = mon.combinations
+            cov = sigma2[:, None, None] * np.matmul(np.matmul(t, inv), t.T)
+            scale = self._mon_scale
+            if scale is None:  # judged relative to the window's own estimate, with the floor
+                scale = np.abs(np.matmul(mon.scale_combinations, theta)[:, :, 0])
+                floor = mon.floor_fraction * np.sqrt(ryy[idx] / weight)[:, None] / np.sqrt(diag[idx] / weight)
+                scale = np.maximum(scale, floor)
+            else:
+                scale = np.broadcast_to(scale, (idx.size, scale.size))
+            good = ~np.any(scale <= 0, axis=1)
+            cov_rel = cov / (scale[:, :, None] * scale[:, None, :])
+            top = np.linalg.eigvalsh(cov_rel)[:, -1]
+            level[idx[good]] = np.sqrt(np.maximum(top[good], 0.0))
+        self.level = level
+        self.excited = level <= mon.threshold
+
+    # --- read-out ----------------------------------------------------------------------------
+    @property
+    def n_updates(self) -> np.ndarray:
+        """Samples that updated each scenario's bank (frozen samples not counted), (N,)."""
+        return self._ist[:, 2].copy()
+
+    def candidate_theta(self, scenario: int, index: int) -> np.ndarray:
+        """As :meth:`OnlineSopdt.candidate_theta`, of scenario ``scenario``."""
+        return self._aug[scenario, index, :, _N] * self._scale
+
+    def estimate(self, scenario: int) -> SopdtEstimate:
+        """Scenario ``scenario``'s :meth:`OnlineSopdt.estimate`."""
+        s = int(scenario)
+        level, excited = float(self.level[s]), bool(self.excited[s])
+        n_up = int(self._ist[s, 2])
+        cand = self.candidates
+        i = int(self.best[s])
+        if n_up == 0:
+            return SopdtEstimate(math.nan, math.nan, math.nan, math.nan, math.nan, int(cand[i]), False, excited,
+                                 level, 0)
+        m = int(cand[i])
+        res = discrete_to_sopdt(self.candidate_theta(s, i), m, dt_s=self.dt_s)
+        if res[4]:
+            j = int(np.clip(math.floor(res[3]), cand[0], cand[-1])) - int(cand[0])
+            if j != i:
+                alt = discrete_to_sopdt(self.candidate_theta(s, j), int(cand[j]), dt_s=self.dt_s)
+                if alt[4]:
+                    res, m = alt, int(cand[j])
+        b0, a1, a0, delay, valid = res
+        return SopdtEstimate(b0=b0 * self._b0_unit, a1=a1, a0=a0, delay_s=delay * self.dt_s, delay_samples=delay,
+                             candidate=m, valid=valid, excited=excited, excitation_level=level, n_updates=n_up)
