@@ -1090,7 +1090,7 @@ class BatchedOnlineSopdt:
         self._k = compiled()
 
         def stack(a):
-            return np.ascontiguousarray(np.broadcast_to(a, (n,) + np.shape(a)))
+            return np.array(np.broadcast_to(a, (n,) + np.shape(a)), order="C")  # a writable copy, also for N = 1
 
         self._fs, self._ks, self._ubuf, self._phi = stack(ref._fs), stack(ref._ks), stack(ref._ubuf), stack(ref._phi)
         aug, ist, self._c, trace, room, self._q_arg, work = ref._bank_state
