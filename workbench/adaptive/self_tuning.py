@@ -65,7 +65,7 @@ def _default_read(est) -> tuple[Sopdt | None, bool]:
 
 
 class _SelfTuningSettings:
-    """The settings, the probe and the design of both self-tuning LQGs (parameters: :class:`SelfTuningLqgPerScenario`)."""
+    """Settings, probe and design of both self-tuning LQGs (parameters: :class:`SelfTuningLqgPerScenario`)."""
 
     def __init__(self, design_p: KneeParams, *, dt_s: float = DT_S, check_every_s: float = 0.5,
                  hysteresis: float = 0.05, confirm_checks: int = 2, warmup_s: float = 1.0,

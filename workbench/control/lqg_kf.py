@@ -226,10 +226,11 @@ class BatchedKalmanLqg:
     The self-tuning LQG's controllers: every scenario has its own :class:`KalmanDesign`
     (model, Kalman gain, LQR gains, whole-sample delay m), stacked into (N, n, n) and (N, n)
     arrays; the delays differ, so the torque history is one (N, M+1) buffer, M the largest m,
-    scenario i reading its last m_i + 1 columns (the predictor's weights are zero-padded in
-    front). The torque constant, the torque limit and the reference rate limit are shared.
-    Each scenario's output equals its own :class:`KalmanLqgController`'s to rounding
-    (``tests/adaptive/test_self_tuning_batched.py``).
+    scenario i reading its last m_i + 1 columns, and the predictor is one product per delay
+    present (a handful of groups, not N). The torque constant, the torque limit and the
+    reference rate limit are shared. Every product keeps the per-scenario controller's shapes
+    and memory layout, so each scenario's output is its own :class:`KalmanLqgController`'s to
+    the last bit on the same BLAS (``tests/adaptive/test_self_tuning_batched.py``: 1e-10).
 
     Parameters
     ----------
@@ -299,7 +300,7 @@ class BatchedKalmanLqg:
         self._group_cache = None
 
     def _groups(self):
-        """Per delay m present: (m, its scenarios or None for all, their stacked weights transposed (n_g, m, n)); cached."""
+        """Per delay m present: (m, its scenarios or None for all, their weights stacked, transposed (n_g, m, n))."""
         if self._group_cache is None:
             ms = np.unique(self.m)
             groups = []
