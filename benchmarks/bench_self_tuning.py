@@ -63,7 +63,8 @@ def build(report, *, quick, context):
 The study's spring-change plants, {duration:g} s of the 4 Hz reference, supervised as the registry builds it;
 the whole closed loop timed (best of {repeats}). Checked first: the batched commands equal the per-scenario ones
 (largest difference {diff:.1g} of the largest command) with the same retunes ({len(c_ref.primary.retunes)} on
-{n_ref} scenarios).
+{n_ref} scenarios). The reference runs {n_ref} scenarios only (its cost per scenario-step is a Python loop
+per scenario, nearly independent of N); the last row's ratio is against it.
 """)
     report.table([
         {"controller": "SelfTuningLqgPerScenario (reference)", "scenarios": n_ref,

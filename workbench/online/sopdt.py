@@ -1141,7 +1141,7 @@ class BatchedOnlineSopdt:
             e[:] = math.nan
             return e.copy()
         self._seen += 1
-        frozen = self.excited == False if self.freeze else np.zeros(self.n, dtype=bool)  # noqa: E712
+        frozen = ~self.excited if self.freeze else np.zeros(self.n, dtype=bool)
         if self._fill == self._block:
             self._fold()
         kern(u, y, self._phi, self._z[self._fill], self._fs, self._ks, sos, zi, cs, self._ubuf, self._cand,
