@@ -122,12 +122,14 @@ def _designs(delays_s):
     return [kalman_design(KNEE, reduced=dataclasses.replace(reduce(KNEE), delay_s=d)) for d in delays_s]
 
 
-def test_batched_kalman_lqg_equals_the_controllers_and_retunes_bumplessly_as_the_self_tuning_lqg():
+@pytest.mark.parametrize("rate_m_per_s", [np.inf, 0.05])
+def test_batched_kalman_lqg_equals_the_controllers_and_retunes_bumplessly_as_the_self_tuning_lqg(rate_m_per_s):
     # per-scenario delays 0 (0.4 ms rounds to 0), 3, 7 and 12 samples; then scenario 0 goes to 12,
     # 2 to 0 and 3 to 5 samples, with the carry-over of SelfTuningLqgPerScenario._maybe_retune
     rng = np.random.default_rng(7)
     designs = _designs([0.0, 0.4e-3, 3e-3, 7e-3, 12e-3])
-    kw = dict(torque_per_amp_nm=KNEE.torque_per_amp_nm, torque_limit_nm=KNEE.torque_limit_nm)
+    kw = dict(torque_per_amp_nm=KNEE.torque_per_amp_nm, torque_limit_nm=KNEE.torque_limit_nm,
+              reference_rate_limit_m_per_s=rate_m_per_s)
     bat = BatchedKalmanLqg(designs, **kw)
     refs = [KalmanLqgController(d, **kw) for d in designs]
     for c in refs:
@@ -153,6 +155,8 @@ def test_batched_kalman_lqg_equals_the_controllers_and_retunes_bumplessly_as_the
         assert np.all(np.isfinite(u))
         worst = max(worst, float(np.max(np.abs(u - u_ref) / np.maximum(np.abs(u_ref), 1e-300))))
         for i, c in enumerate(refs):
-            s = bat.scenario(i)
+            s = bat.scenario(i)  # the inspection copy holds the reference's state
             assert s.m == c.m
+            np.testing.assert_allclose(s.buf, c.buf, rtol=RTOL, atol=0.0)
+            np.testing.assert_allclose(s.x_hat, c.x_hat, rtol=RTOL, atol=0.0)
     assert worst <= RTOL
