@@ -17,7 +17,7 @@ from .._lazy import attach as _attach
 __getattr__, __dir__, __all__ = _attach(__name__, {
     'laws': ('Robustness', 'mit_rate', 'lyapunov_rate', 'integrate'),
     'mrac': ('MitFeedforwardGain', 'FirstOrderMrac', 'KneeMrac'),
-    'self_tuning': ('SelfTuningLqg',),
+    'self_tuning': ('SelfTuningLqg', 'SelfTuningLqgPerScenario'),
     'supervisor': ('Supervisor', 'Intervention'),
     'study': ('StudyConfig', 'StudyResult', 'run_study'),
     'report_data': ('protocol_facts', 'tuning_best', 'stability_summary', 'against_baseline', 'time_course'),

@@ -17,7 +17,7 @@ from .._lazy import attach as _attach
 
 __getattr__, __dir__, __all__ = _attach(__name__, {
     'lqg': ('LqgDesign', 'lqg_design', 'report_lqg', 'fused_lqg', 'LqgController'),
-    'lqg_kf': ('KalmanDesign', 'kalman_design', 'KalmanLqgController'),
+    'lqg_kf': ('KalmanDesign', 'kalman_design', 'KalmanLqgController', 'BatchedKalmanLqg'),
     'pid': ('PidGains', 'pid_simc', 'PidController', 'pid_ss', 'max_sensitivity'),
     'analysis': ('LoopAnalysis', 'analyse_loop', 'bandwidth_hz', 'closed_loop_stable'),
     'robustness': ('TrackingMetrics', 'tracking_metrics', 'loop_stable', 'Border', 'find_borders'),

@@ -28,7 +28,7 @@ __getattr__, __dir__, __all__ = _attach(__name__, {
     'rls': ('Rls', 'RlsBank', 'KalmanRandomWalk'),
     'iv': ('BlockIv',),
     'monitor': ('ExcitationMonitor', 'InformationMonitor'),
-    'sopdt': ('OnlineSopdt', 'SopdtEstimate'),
+    'sopdt': ('OnlineSopdt', 'BatchedOnlineSopdt', 'SopdtEstimate'),
     'physical': ('OnlinePhysical', 'PhysicalEstimate'),
     'track': ('Tracking', 'run_online', 'CusumDetector'),
     'study': ('NoiseSweep', 'noise_sweep', 'NoisyTracking', 'noisy_tracking'),
