@@ -92,7 +92,7 @@ def available() -> list[ExperimentInfo]:
 
 #: Run order of ``workbench run all``: data flows record -> model -> controller -> report.
 ORDER = ["model-reduction", "identification", "emps", "lqg-design", "parameter-variation", "spring-change",
-         "online-estimation", "adaptive-vs-lqg", "robustness-map"]
+         "online-estimation", "online-noise", "adaptive-vs-lqg", "robustness-map"]
 
 
 def _find(name: str) -> ExperimentInfo:

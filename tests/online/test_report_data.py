@@ -1,4 +1,4 @@
-"""What the online-estimation report states (workbench.online.report_data), on hand-made study results.
+"""What the online-estimation and online-noise reports state (workbench.online.report_data), on hand-made study results.
 
 Each study result is a stand-in with round numbers, so every table cell and claim has a
 known answer worked out by hand in the comments (the functions only read attributes).
@@ -11,8 +11,9 @@ import numpy as np
 import pandas as pd
 import pytest
 
-from workbench.online.report_data import (bench_table, emps_facts, noise_sweep_facts, noisy_table, online_results,
-                                          operating_facts, physical_noise_facts, scheme_facts, spring_facts)
+from workbench.online.report_data import (bench_table, emps_facts, noise_results, noise_sweep_facts, noisy_table,
+                                          online_results, operating_facts, physical_noise_facts, scheme_facts,
+                                          spring_facts)
 from workbench.online.studies import DELAY_TOL_S, EMPS_PUBLISHED, SETTLE_TOL, SchemeRun
 from workbench.online.study import NoisePoint, NoiseSweep, PhysicalNoisePoint
 
@@ -179,21 +180,50 @@ def test_bench_table_one_row_per_update():
     assert bench_table({}).empty
 
 
-def test_online_results_gathers_the_summaries():
+#: The results.json keys each report's prose and tables draw on (the sections it holds); together the
+#: keys of the one report before the split (issue 15), none in both.
+ESTIMATION_KEYS = {"spring_change", "delay_step", "emps", "operating_motion", "schemes", "windup_trace_growth",
+                   "windup_frozen_at_s", "settle_tolerance", "delay_tolerance_s"}
+NOISE_KEYS = {"noise_sweep", "physical_noise_sweep", "noisy_spring_change"}
+
+
+def _estimation_results():
     runs = [SchemeRun("kalman", True, 0.8, 301.0, 0.03, 8.1e-3, 5.0)]
-    sw = _sweep()
+    wu = NS(trace_growth={"exponential, no freeze": 1e6},
+            traces={"exponential + monitor freeze": NS(frozen_at_s=6.2)})
+    return online_results(sc=NS(summary={"a": 1}), schemes=runs, wu=wu, op=NS(summary={"o": 1}),
+                          dl=NS(summary={"d": 1}), em=NS(summary={"e": 1}, iv={"mass": 2.0}))
+
+
+def _noise_results():
     kp = NS(reference={"mass": 1.0}, points=(_ppoint("iv", 0.0, (0.0,) * 4, (0.0,) * 4),))
     noisy = NS(noise_fraction=0.1, noise_std=1e-5, convergence_s={"iv": {}}, max_error_after={"iv": {}},
                runs={"iv": NS(excited_fraction=0.9, change_times_s=(10.1,), output_noise_std=2e-5)})
-    wu = NS(trace_growth={"exponential, no freeze": 1e6},
-            traces={"exponential + monitor freeze": NS(frozen_at_s=6.2)})
-    r = online_results(sc=NS(summary={"a": 1}), schemes=runs, wu=wu, op=NS(summary={"o": 1}), dl=NS(summary={"d": 1}),
-                       sweep=sw, noisy=noisy, em=NS(summary={"e": 1}, iv={"mass": 2.0}), kp=kp)
+    return noise_results(sweep=_sweep(), noisy=noisy, kp=kp, em=_emps())
+
+
+def test_each_report_has_the_keys_of_its_sections():
+    assert set(_estimation_results()) == ESTIMATION_KEYS
+    assert set(_noise_results()) == NOISE_KEYS
+    assert not ESTIMATION_KEYS & NOISE_KEYS
+
+
+def test_online_results_gathers_the_summaries():
+    r = _estimation_results()
     assert r["schemes"] == [{"scheme": "kalman", "restart at detected change": True,
                              "convergence after the change (s)": 0.8, "a0 at the end (1/s²)": 301.0,
                              "a0 scatter, last 5 s (%)": 3.0, "delay at the end (ms)": pytest.approx(8.1)}]
+    assert (r["spring_change"], r["delay_step"], r["emps"], r["operating_motion"]) == ({"a": 1}, {"d": 1}, {"e": 1},
+                                                                                      {"o": 1})
+    assert (r["windup_frozen_at_s"], r["settle_tolerance"], r["delay_tolerance_s"]) == (6.2, SETTLE_TOL, DELAY_TOL_S)
+
+
+def test_noise_results_gathers_the_sweeps_and_the_emps_values_its_table_states():
+    r = _noise_results()
     assert len(r["noise_sweep"]) == 6 and r["noise_sweep"][1]["noise_ratio"] == 0.97
     assert r["noisy_spring_change"]["detected_change_times_s"] == {"iv": [10.1]}
     assert r["noisy_spring_change"]["output_noise_std_estimate_m"] == 2e-5
-    assert r["physical_noise_sweep"]["emps_iv"] == {"mass": 2.0}
-    assert (r["windup_frozen_at_s"], r["settle_tolerance"], r["delay_tolerance_s"]) == (6.2, SETTLE_TOL, DELAY_TOL_S)
+    ph = r["physical_noise_sweep"]
+    assert ph["emps_iv"] == _emps().iv and ph["emps_published"] == EMPS_PUBLISHED
+    # the EMPS table's rls column: the summary's final values, without its batch and difference entries
+    assert ph["emps_rls"] == {"mass": 100.0, "damping": 200.0, "coulomb": 20.0, "offset": -3.0}

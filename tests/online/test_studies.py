@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from workbench.online.studies import (EMPS_PUBLISHED, delay_step, emps_online, forgetting_schemes,
-                                      operating_motion, spring_change, windup)
+                                      operating_motion, shared, spring_change, spring_pair, windup)
 from workbench.online.study import knee_physical_noise
 from workbench.params import reduce, retuned_build
 
@@ -102,3 +102,22 @@ def test_knee_physical_noise_iv_is_unbiased_without_noise():
         for k in ("mass", "stiffness"):
             assert abs(p.bias[k]) < 0.01, (p.estimator, k)
         assert np.isfinite(p.scatter["mass"])
+
+
+def test_spring_pair_is_the_retuned_build_with_the_first_builds_spring_then_its_own():
+    before, after = spring_pair()
+    assert (before, after) == (BEFORE, AFTER)
+    assert before.spring_stiffness_n_per_m == 180e3 and after.spring_stiffness_n_per_m == pytest.approx(70.6e3)
+
+
+def test_shared_runs_a_study_once_per_arguments():
+    calls = []
+
+    def study(a, *, b=0):
+        calls.append((a, b))
+        return [a, b]
+
+    first = shared(study, 1, b=2)
+    # the same arguments (however the options are ordered) give the very same object, computed once
+    assert shared(study, 1, b=2) is first and calls == [(1, 2)]
+    assert shared(study, 1, b=3) == [1, 3] and calls == [(1, 2), (1, 3)]

@@ -13,9 +13,9 @@ physical  recursive inverse dynamics M, Fv, Fc, K, offset with a state-variable 
 track     running an estimator over a record as if online, CUSUM change detection
           (what ``workbench track`` prints)
 study     bias and scatter against noise (SOPDT and inverse dynamics) against the Cramér–Rao bound
-report_data  what the online-estimation report states: each section's table and the numbers its prose gives
+report_data  what the online-estimation and online-noise reports state: each section's table and the numbers its prose gives
 studies   the online-estimation experiment's studies: spring change, forgetting schemes,
-          operating motion, delay step, windup, EMPS online
+          operating motion, delay step, windup, EMPS online (the spring change and EMPS run shared with online-noise)
 _kernels  the per-sample work of rls, iv and sopdt compiled with numba (``engine="compiled"``,
           the default; imported on first use, cached on disk; equal to the numpy reference)
 """

@@ -1,4 +1,4 @@
-"""What the ``online-estimation`` report states, computed from the results of its studies.
+"""What the ``online-estimation`` and ``online-noise`` reports state, computed from the results of their studies.
 
 One function per section of the report, each returning a frozen result with the section's
 table (a DataFrame) and the values its prose states: :func:`spring_facts`
@@ -7,7 +7,7 @@ table (a DataFrame) and the values its prose states: :func:`spring_facts`
 (:func:`~.study.noise_sweep`), :func:`noisy_table` (:func:`~.study.noisy_tracking`),
 :func:`emps_facts` (:func:`~.studies.emps_online`), :func:`physical_noise_facts`
 (:func:`~.study.knee_physical_noise` and the EMPS record's iv run), :func:`bench_table` (the
-benchmark's JSON) and :func:`online_results` (the report's ``results.json`` numbers).
+benchmark's JSON); :func:`online_results` and :func:`noise_results` the two reports' ``results.json`` numbers.
 """
 
 from __future__ import annotations
@@ -23,7 +23,7 @@ from .studies import DELAY_TOL_S, EMPS_KEYS, EMPS_PUBLISHED, SETTLE_TOL
 
 __all__ = ["SpringFacts", "spring_facts", "SchemeFacts", "scheme_facts", "OperatingFacts", "operating_facts",
            "NoiseSweepFacts", "noise_sweep_facts", "noisy_table", "EmpsFacts", "emps_facts", "PhysicalNoiseFacts",
-           "physical_noise_facts", "bench_table", "online_results"]
+           "physical_noise_facts", "bench_table", "online_results", "noise_results"]
 
 
 def _frame(rows: Sequence[Mapping]) -> pd.DataFrame:
@@ -353,7 +353,7 @@ def bench_table(bench: Mapping) -> pd.DataFrame:
                    for k, v in bench.get("bank_update", {}).items()])
 
 
-def online_results(*, sc, schemes, wu, op, dl, sweep, noisy, em, kp) -> dict:
+def online_results(*, sc, schemes, wu, op, dl, em) -> dict:
     """The numbers the ``online-estimation`` report states, for its ``results.json``.
 
     Parameters
@@ -361,8 +361,6 @@ def online_results(*, sc, schemes, wu, op, dl, sweep, noisy, em, kp) -> dict:
     sc, schemes, wu, op, dl : the results of :mod:`workbench.online.studies`
         :func:`~.studies.spring_change`, :func:`~.studies.forgetting_schemes`, :func:`~.studies.windup`,
         :func:`~.studies.operating_motion`, :func:`~.studies.delay_step`.
-    sweep, noisy, kp : the results of :mod:`workbench.online.study`
-        :func:`~.study.noise_sweep`, :func:`~.study.noisy_tracking`, :func:`~.study.knee_physical_noise`.
     em : EmpsOnline
         :func:`~.studies.emps_online`.
 
@@ -373,13 +371,32 @@ def online_results(*, sc, schemes, wu, op, dl, sweep, noisy, em, kp) -> dict:
     return {
         "spring_change": sc.summary, "delay_step": dl.summary, "emps": em.summary, "operating_motion": op.summary,
         "schemes": scheme_facts(schemes).table.to_dict(orient="records"),
+        "windup_trace_growth": wu.trace_growth, "windup_frozen_at_s": wu.traces["exponential + monitor freeze"].frozen_at_s,
+        "settle_tolerance": SETTLE_TOL, "delay_tolerance_s": DELAY_TOL_S}
+
+
+def noise_results(*, sweep, noisy, kp, em) -> dict:
+    """The numbers the ``online-noise`` report states, for its ``results.json``.
+
+    Parameters
+    ----------
+    sweep, noisy, kp : the results of :mod:`workbench.online.study`
+        :func:`~.study.noise_sweep`, :func:`~.study.noisy_tracking`, :func:`~.study.knee_physical_noise`.
+    em : EmpsOnline
+        :func:`~.studies.emps_online`: the EMPS record's rls and iv final values (its table in the
+        position-noise section).
+
+    Returns
+    -------
+    dict
+    """
+    return {
         "noise_sweep": [dataclasses.asdict(p) for p in sweep.points],
         "physical_noise_sweep": {"reference": kp.reference, "points": [dataclasses.asdict(p) for p in kp.points],
-                                 "emps_iv": em.iv},
+                                 "emps_rls": {k: em.summary[k] for k in EMPS_KEYS}, "emps_iv": em.iv,
+                                 "emps_published": dict(EMPS_PUBLISHED)},
         "noisy_spring_change": {"noise_fraction": noisy.noise_fraction, "noise_std_m": noisy.noise_std,
                                 "convergence_s": noisy.convergence_s, "max_error_after_settling": noisy.max_error_after,
                                 "excited_fraction": {k: v.excited_fraction for k, v in noisy.runs.items()},
                                 "detected_change_times_s": {k: list(v.change_times_s) for k, v in noisy.runs.items()},
-                                "output_noise_std_estimate_m": noisy.runs["iv"].output_noise_std},
-        "windup_trace_growth": wu.trace_growth, "windup_frozen_at_s": wu.traces["exponential + monitor freeze"].frozen_at_s,
-        "settle_tolerance": SETTLE_TOL, "delay_tolerance_s": DELAY_TOL_S}
+                                "output_noise_std_estimate_m": noisy.runs["iv"].output_noise_std}}

@@ -8,19 +8,21 @@ drive's delay; :func:`windup` the covariance when the excitation falls to one si
 :func:`emps_online` the recursive inverse dynamics over the real EMPS record. The runs
 are simulated with :func:`~workbench.sim.simulate_spliced`; every estimate is set against
 the truth (the reduced model) and the batch fit of each half. Results are frozen
-dataclasses; the experiment script only composes and draws them.
+dataclasses; the experiment script only composes and draws them. :func:`shared` runs a
+study once per process for the two reports that use it (``online-estimation`` and
+``online-noise`` both take :func:`spring_change` of :func:`spring_pair` and :func:`emps_online`).
 """
 
 from __future__ import annotations
 
 import math
 from dataclasses import dataclass, field
-from functools import partial
+from functools import lru_cache, partial
 
 import numpy as np
 
 from ..data import make_record
-from ..params import DT_S, KneeParams, Sopdt, reduce
+from ..params import DT_S, KneeParams, Sopdt, reduce, retuned_build
 from ..signals import multisine
 from ..sim import Replay, knee_plant, simulate, simulate_spliced
 from .sopdt import OnlineSopdt, discrete_to_sopdt, to_physical
@@ -28,7 +30,8 @@ from .track import CusumDetector, Tracking, convergence_time, run_online
 
 __all__ = ["SETTLE_TOL", "BEFORE_S", "MU", "N_PARAMS", "MEMORY_SAMPLES", "SCHEMES", "DELAY_TOL_S", "online_sopdt", "batch_halves", "SpringChange", "spring_change",
            "SchemeRun", "forgetting_schemes", "OperatingMotion", "operating_motion", "DelayStep", "delay_step",
-           "WindupTrace", "Windup", "windup", "EMPS_PUBLISHED", "EmpsOnline", "emps_online"]
+           "WindupTrace", "Windup", "windup", "EMPS_PUBLISHED", "EmpsOnline", "emps_online", "SPRING_BEFORE_N_PER_M",
+           "spring_pair", "shared"]
 
 SETTLE_TOL = 0.05  # convergence: within ±5 % of the reference value for good
 DELAY_TOL_S = 0.25e-3  # convergence of the delay: within ±¼ sample
@@ -39,6 +42,48 @@ MU = 0.998  # the default directional forgetting
 N_PARAMS = 5  # the regression's parameters (two outputs, three input taps)
 #: directional μ has a memory of about n/(1 − μ) samples; exponential λ = 1 − 1/memory matches it
 MEMORY_SAMPLES = 1.0 / (1.0 - MU) * N_PARAMS
+SPRING_BEFORE_N_PER_M = 180e3  # the first build's spring; the retuned build's after the change
+
+
+def spring_pair() -> tuple[KneeParams, KneeParams]:
+    """The knee before and after the reports' spring change: the same robot (the retuned build), only
+    the spring differs (the first build's :data:`SPRING_BEFORE_N_PER_M` before, its own after).
+
+    Returns
+    -------
+    tuple of KneeParams
+        (before, after).
+    """
+    after = retuned_build()
+    return after.with_spring(SPRING_BEFORE_N_PER_M), after
+
+
+@lru_cache(maxsize=4)
+def _shared(study, args, options):
+    return study(*args, **dict(options))
+
+
+def shared(study, /, *args, **options):
+    """``study(*args, **options)``, computed once per process and then returned as it is.
+
+    The ``online-estimation`` and ``online-noise`` reports of one ``workbench run all`` draw on
+    the same spring change and EMPS run; the studies are seeded, so the second report's result
+    is the first's. The arguments must be hashable; the result is shared, not copied (do not
+    modify it).
+
+    Parameters
+    ----------
+    study : callable
+        A study of this module or of :mod:`workbench.online.study`.
+    *args, **options
+        Its arguments.
+
+    Returns
+    -------
+    object
+        The study's result.
+    """
+    return _shared(study, args, tuple(sorted(options.items())))
 
 
 def _physical(est, *, input_gain_nm_per_a: float) -> dict[str, float]:

@@ -1,4 +1,4 @@
-"""The computations of the ``online-estimation`` study on output noise (issue 13), as library functions.
+"""The computations of the ``online-noise`` study (output and position noise, issue 13), as library functions.
 
 :func:`crb_sopdt` the Cramér–Rao bound of a batch output-error fit of b0, a1, a0 and the
 delay over a window; :func:`noise_sweep` bias and scatter of each online estimator
