@@ -496,7 +496,7 @@ def _build():
                                 cs[i, nc + lb + h] = tau
                         u = tau / cgain
                     elif kind == _PID:
-                        kp, ki, kd_, bw, cw_, pad, pbd, tt, ulim = cf[0], cf[1], cf[2], cf[3], cf[4], cf[5], cf[6], cf[7], cf[8]
+                        kp, ki, bw, cw_, pad, pbd, tt, ulim = cf[0], cf[1], cf[3], cf[4], cf[5], cf[6], cf[7], cf[8]
                         y0 = ym[l, ci[0]]
                         e = rk - y0
                         ed = cw_ * rk - y0
@@ -1118,10 +1118,24 @@ def sweep_metrics(plant: DiscretePlant, controller, reference, *, window_s: floa
     spec = dict(window_start=t_len - nw, half_start=start, period=p, dev_start=t_len - w * windows if dev_ok else 0,
                 dev_width=max(w, 1), windows=windows if dev_ok else 0, lvdt_index=plant.output_names.index(lvdt_output),
                 dt_s=plant.dt_s)
-    _, _, _, _, fault, acc, _ = _run(plant, controller, ref, load_torque_nm=None, x0=None, seed=seed,
-                                  scenario_ids=scenario_ids, keep=False, keep_states=False, metrics=spec,
-                                  threads=threads, progress=progress)
     n = plant.n_scenarios
+    from . import _kernel_lqg
+
+    cspec = _spec(controller, plant.n_outputs)
+    if not isinstance(cspec, str) and _kernel_lqg.reason(plant, cspec) is None:
+        # the report's LQG on the knee: the vectorised path, the same numbers (tests/test_kernel_fast.py)
+        ids = np.arange(n) if scenario_ids is None else np.asarray(scenario_ids, dtype=int)
+        if ids.shape != (n,):
+            raise ValueError(f"scenario_ids must have shape ({n},)")
+        mi = np.array([spec["window_start"], spec["half_start"], spec["period"], spec["dev_start"], spec["dev_width"],
+                       spec["windows"], spec["lvdt_index"]], dtype=np.int64)
+        fault, acc = _kernel_lqg.run(plant, cspec, ref, mi=mi, dt_m=plant.dt_s, n_acc=_A_DEV + max(spec["windows"], 1),
+                                     n_ring=max(p, 1), seed=seed, ids=ids, threads=threads, progress=progress,
+                                     block_len=NOISE_BLOCK)
+    else:
+        _, _, _, _, fault, acc, _ = _run(plant, controller, ref, load_torque_nm=None, x0=None, seed=seed,
+                                      scenario_ids=scenario_ids, keep=False, keep_states=False, metrics=spec,
+                                      threads=threads, progress=progress)
     with np.errstate(invalid="ignore", over="ignore", divide="ignore"):
         amp = float(np.max(np.abs(ref)))
         r_rms = float(np.sqrt(np.mean(ref[start:] ** 2)))

@@ -1,0 +1,453 @@
+"""The sweep's commonest run vectorised: the report's LQG on the 4-state knee, metrics only.
+
+:func:`workbench.kernel.sweep_metrics` steps one scenario at a time in scalar code (the
+controller kind chosen per sample, the state in rows of memory). For the case most sweeps,
+border searches and studies run, the report's LQG (:class:`workbench.control.lqg.LqgController`
+with the 2-state design model and the delay predictor: the kernel's ``two`` branch) on the
+4-state knee plant, metrics accumulated in the loop, this module steps a whole segment of
+scenarios at once: structure-of-arrays with the scenarios contiguous and innermost (state
+``(rows, N)``, parameters transposed the same way), the time loop outside, and for each sample
+a few loops over the segment's scenarios with no branch per scenario (min/max written as
+selects, the plant's options as selects on flags the whole batch shares), which LLVM turns
+into packed AVX instructions (``vmulpd``/``vaddpd``/``vdivpd``/``vcmppd``/``vblendmpd`` on ymm:
+see ``tests/test_kernel_fast.py``, which checks the compiled code). No fastmath: every scenario's
+arithmetic is the generic kernel's, the same operations in the same order, so the metrics are
+the same to the bit (the test: every field equal).
+
+What makes it vectorisable:
+
+* the plant's delay line is read at a row the whole segment shares: the scenarios are sorted
+  by their whole-sample delay and a segment holds scenarios of one delay (a gather per lane
+  would keep LLVM from vectorising: it does not use gathers on this CPU);
+* the noise, drawn from the same per-scenario numpy Generators as :func:`workbench.sim._noise_source`
+  (straight into the block in the sorted order, no ``np.stack`` copy), is copied per sample into a
+  contiguous row (one scalar loop), since its layout is scenario-major;
+* the loops are in the body of a ``prange`` (numba's parfor gufunc), whose array arguments numba
+  marks ``noalias`` (no view of one array is taken), so LLVM needs no run-time overlap checks.
+
+Anything else (another controller, a trace, a load torque, an initial state) runs on the
+generic kernel; :func:`reason` says why a run does not take this path. Compiled on first use
+with ``cache=True`` (its own file, so editing it does not invalidate the generic kernel's cache).
+"""
+
+from __future__ import annotations
+
+import contextlib
+
+import numpy as np
+
+#: scenarios per segment (at most): a segment's rows (state, parameters, rings) stay in L1/L2
+SEGMENT = 64
+
+# the generic kernel's metric columns (``workbench.kernel._A_*``): compiled in as constants here,
+# so :func:`_check_layout` compares them with the kernel's at run time (the caches are separate)
+(_A_E2, _A_Y2, _A_R2, _A_PEAK_TAU, _A_RATE2, _A_PREV_TAU, _A_SAT_W, _A_FINITE, _A_MAX_Y_HALF, _A_SAT_HALF,
+ _A_PEAK_Y, _A_DEV) = range(12)
+
+_enabled = True
+_fn = None
+
+
+@contextlib.contextmanager
+def disabled():
+    """Within the block, :func:`workbench.kernel.sweep_metrics` runs the generic kernel (tests, benchmarks)."""
+    global _enabled
+    old = _enabled
+    _enabled = False
+    try:
+        yield
+    finally:
+        _enabled = old
+
+
+def enabled() -> bool:
+    return _enabled
+
+
+def _check_layout():
+    from . import kernel
+
+    mine = (_A_E2, _A_Y2, _A_R2, _A_PEAK_TAU, _A_RATE2, _A_PREV_TAU, _A_SAT_W, _A_FINITE, _A_MAX_Y_HALF,
+            _A_SAT_HALF, _A_PEAK_Y, _A_DEV)
+    theirs = (kernel._A_E2, kernel._A_Y2, kernel._A_R2, kernel._A_PEAK_TAU, kernel._A_RATE2, kernel._A_PREV_TAU,
+              kernel._A_SAT_W, kernel._A_FINITE, kernel._A_MAX_Y_HALF, kernel._A_SAT_HALF, kernel._A_PEAK_Y,
+              kernel._A_DEV)
+    if mine != theirs:
+        raise RuntimeError("workbench._kernel_lqg's metric columns differ from workbench.kernel's")
+
+
+def reason(plant, spec) -> str | None:
+    """None if the fast path runs ``spec`` (the kernel's arrays of the controller) on ``plant``, else why not."""
+    from . import kernel
+
+    if not _enabled:
+        return "the fast path is disabled"
+    if spec.kind != kernel._LQG:
+        return "the fast path runs the LqgController only"
+    nc = spec.cm1.shape[0]
+    mode, m = int(spec.ci[0]), int(spec.ci[1])
+    if not (nc == 2 and mode == 2 and m > 0):
+        return "the fast path runs the 2-state design with the delay predictor only"
+    if plant.n_states != 4 or plant.velocity_index != 1 or plant.n_outputs != 2:
+        return "the fast path runs the 4-state knee plant (two outputs, velocity state 1) only"
+    return None
+
+
+def _compiled():
+    global _fn
+    if _fn is None:
+        _fn = _build()
+    return _fn
+
+
+# rows of a segment's working array ``st`` (R_ROWS, SEGMENT): the state the step reads and writes at
+# several rows. Its shape is a compile-time constant, so LLVM knows the rows' distance and needs no
+# run-time overlap check between them (rows of an argument array are a run-time stride apart).
+_R_X = 0          # plant state x0..x3
+_R_HAT = 4        # the estimator's x̂ (2)
+_R_RF = 6         # filtered reference
+_R_STUCK = 7      # friction stuck flag (0/1)
+_R_TRIP = 8       # drive tripped (0/1)
+_R_FAULT = 9      # fault sample (float: exact below 2⁵³), −1 if none
+_R_ACC = 10       # the metric accumulators _A_E2.._A_PEAK_Y (11)
+_R_P = 21         # the predictor's sums (2)
+_R_YT = 23        # true outputs (2)
+_R_YM = 25        # measured outputs (2)
+_R_TAU = 27       # the controller's torque (into its ring after the pass)
+_R_U = 28         # the command (into the drive's delay line after the pass)
+_R_NZ = 29        # this sample's noise (2)
+_R_TO = 31        # the torque in effect (tau_out), for the metrics
+_R_SAT = 32       # saturated (0/1)
+R_ROWS = 33
+
+
+def _build():
+    import numba as nb
+
+    prange = nb.prange
+    SEG = SEGMENT
+    R = R_ROWS
+
+    # No bool-typed local is copied in the body (a flag is a float or an int): numba's alias analysis
+    # counts bools as mutable, and any alias keeps it from marking the parfor's arrays ``noalias``,
+    # without which LLVM cannot vectorise a loop that writes one array and reads thirty.
+    @nb.njit(cache=True, parallel=True, nogil=True, fastmath=False, error_model="numpy")
+    def block(k0, k1, seg0, seg1, segd,
+              c_t, ad_t, bn_t, bo_t, bt_t, gain, lim, coul, stic, nstd_t, res_t, quant, fmask,
+              has_fraction, has_friction, noisy, noise, ref, st, ubuf,
+              cm1, cm2, cw, cvec, cgy, cols, kdc, clim, cgain, rate, m, lb, ring,
+              mi, dt, dev, yring):
+        blen = ubuf.shape[0]
+        ncols = cols.shape[0]
+        kw0, kh0, per, e0, ww, nwin, il = mi[0], mi[1], mi[2], mi[3], mi[4], mi[5], mi[6]
+        fin_rate = 1 if abs(rate) < np.inf else 0
+        c00, c01, c10, c11 = cm1[0, 0], cm1[0, 1], cm1[1, 0], cm1[1, 1]
+        e00, e01, e10, e11 = cm2[0, 0], cm2[0, 1], cm2[1, 0], cm2[1, 1]
+        k0_, k1_, g0_, g1_ = cvec[0, 0], cvec[0, 1], cvec[1, 0], cvec[1, 1]
+        q0 = quant[0]
+        q1 = quant[1]
+        frac = 1 if has_fraction else 0
+        fric = 1 if has_friction else 0
+        noi = 1 if noisy else 0
+        yl_first = 1 if il == 0 else 0  # rows chosen by selects: a row read at a run-time index needs overlap checks
+        for s in prange(seg0.shape[0]):
+            # unsigned: numba then leaves out its negative-index wrap, which would make every address a select
+            j0 = np.uint64(seg0[s])
+            w = seg1[s] - seg0[s]
+            d = segd[s]
+            # the segment's rows in ``st``: at a constant distance from ``b`` (unsigned, as j0)
+            b = np.uint64(s * R * SEG)
+            # ring positions, shared by the segment (the generic kernel's h, wpos, ypos)
+            h = k0 % lb
+            wpos = k0 % blen
+            ypos = k0 % per if per > 0 else 0
+            for k in range(k0, k1):
+                rk = ref[k]
+                kk = k - k0
+                if noi:
+                    for q in range(w):  # scenario-major noise into rows (scalar: its stride is 2 kB)
+                        j = j0 + np.uint64(q)
+                        st[b + np.uint64((_R_NZ) * SEG + q)] = noise[j, kk, 0]
+                        st[b + np.uint64((_R_NZ + 1) * SEG + q)] = noise[j, kk, 1]
+                # --- sensors: y = C x, noise, quantisation; the predictor's Φᵐ x̂ ---
+                for q in range(w):
+                    j = j0 + np.uint64(q)
+                    x0 = st[b + np.uint64((_R_X) * SEG + q)]
+                    x1 = st[b + np.uint64((_R_X + 1) * SEG + q)]
+                    x2 = st[b + np.uint64((_R_X + 2) * SEG + q)]
+                    x3 = st[b + np.uint64((_R_X + 3) * SEG + q)]
+                    s0 = c_t[0, 0, j] * x0 + c_t[0, 1, j] * x1 + c_t[0, 2, j] * x2 + c_t[0, 3, j] * x3
+                    s1 = c_t[1, 0, j] * x0 + c_t[1, 1, j] * x1 + c_t[1, 2, j] * x2 + c_t[1, 3, j] * x3
+                    st[b + np.uint64((_R_YT) * SEG + q)] = s0
+                    st[b + np.uint64((_R_YT + 1) * SEG + q)] = s1
+                    fa = st[b + np.uint64((_R_ACC + _A_FINITE) * SEG + q)]
+                    fa = fa if (s0 - s0) == 0.0 else 0.0
+                    fa = fa if (s1 - s1) == 0.0 else 0.0
+                    st[b + np.uint64((_R_ACC + _A_FINITE) * SEG + q)] = fa
+                    v0 = (s0 + nstd_t[0, j] * st[b + np.uint64((_R_NZ) * SEG + q)]) if noi else s0
+                    v1 = (s1 + nstd_t[1, j] * st[b + np.uint64((_R_NZ + 1) * SEG + q)]) if noi else s1
+                    st[b + np.uint64((_R_YM) * SEG + q)] = v0
+                    st[b + np.uint64((_R_YM + 1) * SEG + q)] = v1
+                    a0 = st[b + np.uint64((_R_HAT) * SEG + q)]
+                    a1 = st[b + np.uint64((_R_HAT + 1) * SEG + q)]
+                    st[b + np.uint64((_R_P) * SEG + q)] = c00 * a0 + c01 * a1
+                    st[b + np.uint64((_R_P + 1) * SEG + q)] = c10 * a0 + c11 * a1
+                if q0:
+                    for q in range(w):
+                        rq = res_t[0, j0 + np.uint64(q)]
+                        v = st[b + np.uint64((_R_YM) * SEG + q)]
+                        vq = np.round(v / rq) * rq
+                        st[b + np.uint64((_R_YM) * SEG + q)] = vq if rq > 0 else v
+                if q1:
+                    for q in range(w):
+                        rq = res_t[1, j0 + np.uint64(q)]
+                        v = st[b + np.uint64((_R_YM + 1) * SEG + q)]
+                        vq = np.round(v / rq) * rq
+                        st[b + np.uint64((_R_YM + 1) * SEG + q)] = vq if rq > 0 else v
+                # --- LqgController's prediction: Φᵐ x̂ + Σ w_j τ[k−m+j] (a loop per weight) ---
+                for jj in range(m):
+                    row = h + jj
+                    w0 = cw[0, jj]
+                    w1 = cw[1, jj]
+                    for q in range(w):
+                        bj = ring[row, j0 + np.uint64(q)]
+                        st[b + np.uint64((_R_P) * SEG + q)] += w0 * bj
+                        st[b + np.uint64((_R_P + 1) * SEG + q)] += w1 * bj
+                rpos = wpos - d  # u[k − m], u[k − m − 1]: rows shared by the segment (one delay)
+                if rpos < 0:
+                    rpos += blen
+                opos = rpos - 1
+                if opos < 0:
+                    opos += blen
+                now = 1 if d == 0 else 0  # u[k − 0] is this sample's, not yet in the line
+                in_w = 1 if k >= kw0 else 0
+                in_rate = 1 if k > kw0 else 0
+                in_half = 1 if k >= kh0 else 0
+                in_dev = 0
+                wi = 0
+                if nwin > 0 and k >= e0:
+                    wi = (k - e0) // ww
+                    if wi < nwin:
+                        in_dev = 1
+                    else:
+                        wi = 0
+                has_per = 1 if per > 0 else 0
+                # --- the controller's command, the drive, the plant, friction, metrics: one pass ---
+                for q in range(w):
+                    j = j0 + np.uint64(q)
+                    rprev = st[b + np.uint64((_R_RF) * SEG + q)]
+                    d_r = rk - rprev
+                    d_r = rate if d_r > rate else (-rate if d_r < -rate else d_r)
+                    rfv = (rprev + d_r) if fin_rate else rk
+                    st[b + np.uint64((_R_RF) * SEG + q)] = rfv
+                    fb = k0_ * st[b + np.uint64((_R_P) * SEG + q)] + k1_ * st[b + np.uint64((_R_P + 1) * SEG + q)]
+                    t = -fb + kdc * rfv
+                    t = clim if t > clim else (-clim if t < -clim else t)
+                    acting = ring[h, j]
+                    a0 = st[b + np.uint64((_R_HAT) * SEG + q)]
+                    a1 = st[b + np.uint64((_R_HAT + 1) * SEG + q)]
+                    st[b + np.uint64((_R_HAT) * SEG + q)] = e00 * a0 + e01 * a1 + acting * g0_
+                    st[b + np.uint64((_R_HAT + 1) * SEG + q)] = e10 * a0 + e11 * a1 + acting * g1_
+                    st[b + np.uint64((_R_TAU) * SEG + q)] = t
+                    u = t / cgain
+                    # the drive trips on a non-finite command
+                    tr = st[b + np.uint64((_R_TRIP) * SEG + q)]
+                    bad = (tr == 0.0) & ((u - u) != 0.0)
+                    st[b + np.uint64((_R_FAULT) * SEG + q)] = k if bad else st[b + np.uint64((_R_FAULT) * SEG + q)]
+                    tr = 1.0 if bad else tr
+                    st[b + np.uint64((_R_TRIP) * SEG + q)] = tr
+                    u = 0.0 if tr != 0.0 else u
+                    st[b + np.uint64((_R_U) * SEG + q)] = u
+                    gi = gain[j]
+                    li = lim[j]
+                    raw = gi * (u if now else ubuf[rpos, j])
+                    tn = li if raw > li else (-li if raw < -li else raw)
+                    satf = 1.0 if tn != raw else 0.0
+                    x0 = st[b + np.uint64((_R_X) * SEG + q)]
+                    x1 = st[b + np.uint64((_R_X + 1) * SEG + q)]
+                    x2 = st[b + np.uint64((_R_X + 2) * SEG + q)]
+                    x3 = st[b + np.uint64((_R_X + 3) * SEG + q)]
+                    f0 = ad_t[0, 0, j] * x0 + ad_t[0, 1, j] * x1 + ad_t[0, 2, j] * x2 + ad_t[0, 3, j] * x3 + bn_t[0, j] * tn
+                    f1 = ad_t[1, 0, j] * x0 + ad_t[1, 1, j] * x1 + ad_t[1, 2, j] * x2 + ad_t[1, 3, j] * x3 + bn_t[1, j] * tn
+                    f2 = ad_t[2, 0, j] * x0 + ad_t[2, 1, j] * x1 + ad_t[2, 2, j] * x2 + ad_t[2, 3, j] * x3 + bn_t[2, j] * tn
+                    f3 = ad_t[3, 0, j] * x0 + ad_t[3, 1, j] * x1 + ad_t[3, 2, j] * x2 + ad_t[3, 3, j] * x3 + bn_t[3, j] * tn
+                    # the fractional delay: the older sample over the rest of the step (selects on a shared flag)
+                    raw_o = gi * ubuf[opos, j]
+                    to = li if raw_o > li else (-li if raw_o < -li else raw_o)
+                    f0 = (f0 + bo_t[0, j] * to) if frac else f0
+                    f1 = (f1 + bo_t[1, j] * to) if frac else f1
+                    f2 = (f2 + bo_t[2, j] * to) if frac else f2
+                    f3 = (f3 + bo_t[3, j] * to) if frac else f3
+                    satf = 1.0 if (frac != 0) & (to != raw_o) else satf
+                    tau_out = to if (frac != 0) & (fmask[j] != 0.0) else tn
+                    # implicit Coulomb friction with stiction (velocity state 1)
+                    st_old = st[b + np.uint64((_R_STUCK) * SEG + q)]
+                    fst = f1 / bt_t[1, j]
+                    cj = coul[j]
+                    limit = stic[j] if st_old != 0.0 else cj
+                    stk = 1.0 if abs(fst) <= limit else 0.0
+                    sg = 1.0 if fst > 0.0 else (-1.0 if fst < 0.0 else fst)
+                    fr = fst if stk != 0.0 else cj * sg
+                    f0 = (f0 - bt_t[0, j] * fr) if fric else f0
+                    f1 = (f1 - bt_t[1, j] * fr) if fric else f1
+                    f2 = (f2 - bt_t[2, j] * fr) if fric else f2
+                    f3 = (f3 - bt_t[3, j] * fr) if fric else f3
+                    f1 = 0.0 if (fric != 0) & (stk != 0.0) else f1
+                    st[b + np.uint64((_R_STUCK) * SEG + q)] = stk if fric else st_old
+                    st[b + np.uint64((_R_X) * SEG + q)] = f0
+                    st[b + np.uint64((_R_X + 1) * SEG + q)] = f1
+                    st[b + np.uint64((_R_X + 2) * SEG + q)] = f2
+                    st[b + np.uint64((_R_X + 3) * SEG + q)] = f3
+                    st[b + np.uint64((_R_TO) * SEG + q)] = tau_out
+                    st[b + np.uint64((_R_SAT) * SEG + q)] = satf
+                # --- metrics (tracking_metrics, loop_stable), selects on the sample's windows ---
+                for q in range(w):
+                    j = j0 + np.uint64(q)
+                    tau_out = st[b + np.uint64((_R_TO) * SEG + q)]
+                    satf = st[b + np.uint64((_R_SAT) * SEG + q)]
+                    yl = st[b + np.uint64((_R_YT) * SEG + q)] if yl_first else st[b + np.uint64((_R_YT + 1) * SEG + q)]
+                    fa = st[b + np.uint64((_R_ACC + _A_FINITE) * SEG + q)]
+                    st[b + np.uint64((_R_ACC + _A_FINITE) * SEG + q)] = fa if (tau_out - tau_out) == 0.0 else 0.0
+                    a_t = abs(tau_out)
+                    pk = st[b + np.uint64((_R_ACC + _A_PEAK_TAU) * SEG + q)]
+                    st[b + np.uint64((_R_ACC + _A_PEAK_TAU) * SEG + q)] = a_t if ((a_t > pk) | (a_t != a_t)) & (pk == pk) else pk
+                    a_y = abs(yl)
+                    pk = st[b + np.uint64((_R_ACC + _A_PEAK_Y) * SEG + q)]
+                    st[b + np.uint64((_R_ACC + _A_PEAK_Y) * SEG + q)] = a_y if ((a_y > pk) | (a_y != a_y)) & (pk == pk) else pk
+                    e_ = yl - rk
+                    v = st[b + np.uint64((_R_ACC + _A_E2) * SEG + q)]
+                    st[b + np.uint64((_R_ACC + _A_E2) * SEG + q)] = (v + e_ * e_) if in_w else v
+                    v = st[b + np.uint64((_R_ACC + _A_Y2) * SEG + q)]
+                    st[b + np.uint64((_R_ACC + _A_Y2) * SEG + q)] = (v + yl * yl) if in_w else v
+                    v = st[b + np.uint64((_R_ACC + _A_R2) * SEG + q)]
+                    st[b + np.uint64((_R_ACC + _A_R2) * SEG + q)] = (v + rk * rk) if in_w else v
+                    v = st[b + np.uint64((_R_ACC + _A_SAT_W) * SEG + q)]
+                    st[b + np.uint64((_R_ACC + _A_SAT_W) * SEG + q)] = (v + satf) if in_w else v
+                    dr = (tau_out - st[b + np.uint64((_R_ACC + _A_PREV_TAU) * SEG + q)]) / dt
+                    v = st[b + np.uint64((_R_ACC + _A_RATE2) * SEG + q)]
+                    st[b + np.uint64((_R_ACC + _A_RATE2) * SEG + q)] = (v + dr * dr) if in_rate else v
+                    st[b + np.uint64((_R_ACC + _A_PREV_TAU) * SEG + q)] = tau_out
+                    pk = st[b + np.uint64((_R_ACC + _A_MAX_Y_HALF) * SEG + q)]
+                    st[b + np.uint64((_R_ACC + _A_MAX_Y_HALF) * SEG + q)] = a_y if (in_half != 0) & ((a_y > pk) | (a_y != a_y)) & (pk == pk) else pk
+                    v = st[b + np.uint64((_R_ACC + _A_SAT_HALF) * SEG + q)]
+                    st[b + np.uint64((_R_ACC + _A_SAT_HALF) * SEG + q)] = (v + satf) if in_half else v
+                    yo = yring[ypos, j]
+                    d_ = (yl - yo) if has_per else yl
+                    v = dev[wi, j]
+                    dev[wi, j] = (v + d_ * d_) if in_dev else v
+                    yring[ypos, j] = yl if has_per else yo
+                # --- after the pass: the torque into the controller's ring, the command into the drive's ---
+                for q in range(w):
+                    ring[h, j0 + np.uint64(q)] = st[b + np.uint64((_R_TAU) * SEG + q)]
+                for q in range(w):
+                    ring[h + lb, j0 + np.uint64(q)] = st[b + np.uint64((_R_TAU) * SEG + q)]
+                for q in range(w):
+                    ubuf[wpos, j0 + np.uint64(q)] = st[b + np.uint64((_R_U) * SEG + q)]
+                # --- the estimator's measured outputs: x̂ += Γ_y y (a loop per column) ---
+                for jj in range(ncols):
+                    c_first = 1 if cols[jj] == 0 else 0
+                    gy0 = cgy[0, jj]
+                    gy1 = cgy[1, jj]
+                    for q in range(w):
+                        yv = st[b + np.uint64((_R_YM) * SEG + q)] if c_first else st[b + np.uint64((_R_YM + 1) * SEG + q)]
+                        st[b + np.uint64((_R_HAT) * SEG + q)] += gy0 * yv
+                        st[b + np.uint64((_R_HAT + 1) * SEG + q)] += gy1 * yv
+                if per > 0:
+                    ypos += 1
+                    if ypos == per:
+                        ypos = 0
+                h += 1
+                if h == lb:
+                    h = 0
+                wpos += 1
+                if wpos == blen:
+                    wpos = 0
+
+    return block
+
+
+def _soa(a) -> np.ndarray:
+    """(N, ...) → (..., N) C-contiguous: the scenarios innermost."""
+    a = np.asarray(a, dtype=float)
+    return np.ascontiguousarray(np.moveaxis(a, 0, -1))
+
+
+def run(plant, spec, ref, *, mi, dt_m, n_acc, n_ring, seed, ids, threads, progress, block_len):
+    """The metrics run of :func:`workbench.kernel.sweep_metrics` on the fast path: ``(fault, acc)``
+    in the generic kernel's layout ((N,) and (N, n_acc), the original scenario order)."""
+    from . import kernel
+
+    _check_layout()
+    n, ny = plant.n_scenarios, plant.n_outputs
+    n_steps = ref.shape[0]
+    dm = np.asarray(plant.delay_samples, dtype=np.int64)
+    order = np.argsort(dm, kind="stable")
+    dsort = dm[order]
+    # segments: runs of one delay, at most SEGMENT scenarios each
+    seg0, seg1 = [], []
+    edges = np.flatnonzero(np.diff(dsort)) + 1
+    for a, b in zip(np.r_[0, edges], np.r_[edges, n]):
+        for s in range(a, b, SEGMENT):
+            seg0.append(s)
+            seg1.append(min(s + SEGMENT, b))
+    seg0 = np.array(seg0, dtype=np.int64)
+    seg1 = np.array(seg1, dtype=np.int64)
+    segd = np.ascontiguousarray(dsort[seg0])
+    p = lambda a: _soa(np.asarray(a)[order])  # noqa: E731
+    c_t, ad_t = p(plant.c), p(plant.ad)
+    bn_t, bo_t, bt_t = p(plant.b_new), p(plant.b_old), p(plant.b_torque)
+    gain, lim = p(plant.torque_per_amp_nm), p(plant.torque_limit_nm)
+    coul, stic = p(plant.coulomb_nm), p(plant.stiction_nm)
+    nstd_t, res_t = p(plant.noise_std), p(plant.resolution)
+    quant = np.ascontiguousarray(np.any(res_t > 0, axis=1).astype(np.int64))
+    fmask = p((plant.delay_fraction > 0).astype(float))
+    has_fraction = bool(np.any(plant.delay_fraction > 0))
+    has_friction = bool(np.any(plant.stiction_nm > 0))
+    noisy = bool(np.any(plant.noise_std > 0))
+
+    # the state, segment by segment in rows of R_ROWS × SEGMENT (see _R_*); zero but for these
+    nseg = seg0.size
+    st = np.zeros((nseg, R_ROWS, SEGMENT))
+    st[:, _R_STUCK] = 1.0  # x0 = 0: at rest, stuck
+    st[:, _R_FAULT] = -1.0
+    st[:, _R_ACC + _A_FINITE] = 1.0
+    st = st.reshape(-1)
+    blen = int(dm.max()) + 2
+    ubuf = np.zeros((blen, n))
+    m, lb = int(spec.ci[1]), int(spec.ci[2])
+    ring = np.zeros((2 * lb, n))
+    dev = np.zeros((n_acc - _A_DEV, n))
+    yring = np.zeros((n_ring, n))
+    kdc, clim, cgain, rate = (float(v) for v in spec.cf[:4])
+    cw = np.ascontiguousarray(spec.cw)
+    cols = np.ascontiguousarray(spec.cols, dtype=np.int64)
+    cgy = np.ascontiguousarray(spec.cgy) if cols.size else np.zeros((2, 1))
+    ref_c = np.ascontiguousarray(ref, dtype=float)
+    if noisy:
+        gens = [np.random.default_rng(np.random.SeedSequence(seed, spawn_key=(int(i),))) for i in ids[order]]
+        noise = np.empty((n, block_len, ny))
+    else:
+        gens, noise = [], np.zeros((1, 1, 1))
+
+    fn = _compiled()
+    guard = kernel._LOCK if kernel._threading_layer() in ("workqueue", None) else contextlib.nullcontext()
+    with guard, kernel._threads(threads):
+        for k0 in range(0, n_steps, block_len):
+            k1 = min(k0 + block_len, n_steps)
+            for j, g in enumerate(gens):  # the numpy path's streams, each scenario's block drawn in place
+                g.standard_normal(out=noise[j])
+            fn(k0, k1, seg0, seg1, segd, c_t, ad_t, bn_t, bo_t, bt_t, gain, lim, coul, stic, nstd_t, res_t, quant,
+               fmask, has_fraction, has_friction, noisy, noise, ref_c, st, ubuf,
+               np.ascontiguousarray(spec.cm1), np.ascontiguousarray(spec.cm2), cw, np.ascontiguousarray(spec.cvec),
+               cgy, cols, kdc, clim, cgain, rate, m, lb, ring, mi, float(dt_m), dev, yring)
+            if progress is not None:
+                progress(n * (k1 - k0))
+    st = st.reshape(nseg, R_ROWS, SEGMENT)
+    acc = np.empty((n, n_acc))
+    fault = np.empty(n)
+    for s, (a, b) in enumerate(zip(seg0, seg1)):
+        rows = order[a:b]
+        acc[rows, :_A_DEV] = st[s, _R_ACC:_R_ACC + _A_DEV, :b - a].T
+        fault[rows] = st[s, _R_FAULT, :b - a]
+    acc[order, _A_DEV:] = dev.T
+    return fault.astype(np.int64), acc
