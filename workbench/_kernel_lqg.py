@@ -37,7 +37,7 @@ import contextlib
 import numpy as np
 
 #: scenarios per segment (at most): a segment's rows (state, parameters, rings) stay in L1/L2
-SEGMENT = 64
+SEGMENT = 32
 
 # the generic kernel's metric columns (``workbench.kernel._A_*``): compiled in as constants here,
 # so :func:`_check_layout` compares them with the kernel's at run time (the caches are separate)
@@ -88,8 +88,12 @@ def reason(plant, spec) -> str | None:
     mode, m = int(spec.ci[0]), int(spec.ci[1])
     if not (nc == 2 and mode == 2 and m > 0):
         return "the fast path runs the 2-state design with the delay predictor only"
+    if spec.cols.tolist() not in ([0], [1], [0, 1]):
+        return "the fast path runs an LqgController reading output 0, 1 or both in that order"
     if plant.n_states != 4 or plant.velocity_index != 1 or plant.n_outputs != 2:
         return "the fast path runs the 4-state knee plant (two outputs, velocity state 1) only"
+    if not np.all(plant.c == plant.c[:1]):
+        return "the fast path runs plants sharing one output matrix C (the knee's sensors)"
     return None
 
 
@@ -100,9 +104,10 @@ def _compiled():
     return _fn
 
 
-# rows of a segment's working array ``st`` (R_ROWS, SEGMENT): the state the step reads and writes at
-# several rows. Its shape is a compile-time constant, so LLVM knows the rows' distance and needs no
-# run-time overlap check between them (rows of an argument array are a run-time stride apart).
+# rows of a segment's working array in ``st`` (R_ROWS × SEGMENT floats per segment, one flat
+# argument array): the state the step reads and writes at several rows. The rows lie a
+# compile-time constant apart, so LLVM sees that they cannot overlap and needs no run-time check
+# (rows of a 2-D argument are a run-time stride apart: thirty such checks and it gives up).
 _R_X = 0          # plant state x0..x3
 _R_HAT = 4        # the estimator's x̂ (2)
 _R_RF = 6         # filtered reference
@@ -118,22 +123,31 @@ _R_U = 28         # the command (into the drive's delay line after the pass)
 _R_NZ = 29        # this sample's noise (2)
 _R_TO = 31        # the torque in effect (tau_out), for the metrics
 _R_SAT = 32       # saturated (0/1)
-R_ROWS = 33
+_R_YL = 33        # the true LVDT (the metrics' output)
+R_ROWS = 34
+
+
+def _at(b, row, q):
+    """Index of scenario ``q`` of row ``row`` of the segment starting at ``b`` in ``st`` (unsigned:
+    numba then leaves out its negative-index wrap, a select per address that LLVM cannot vectorise)."""
+    return b + np.uint64(row * SEGMENT + q)
 
 
 def _build():
+    global _at
     import numba as nb
 
     prange = nb.prange
-    SEG = SEGMENT
     R = R_ROWS
+    if not hasattr(_at, "py_func"):
+        _at = nb.njit(cache=True, inline="always")(_at)
 
     # No bool-typed local is copied in the body (a flag is a float or an int): numba's alias analysis
     # counts bools as mutable, and any alias keeps it from marking the parfor's arrays ``noalias``,
     # without which LLVM cannot vectorise a loop that writes one array and reads thirty.
     @nb.njit(cache=True, parallel=True, nogil=True, fastmath=False, error_model="numpy")
     def block(k0, k1, seg0, seg1, segd,
-              c_t, ad_t, bn_t, bo_t, bt_t, gain, lim, coul, stic, nstd_t, res_t, quant, fmask,
+              co, ad_t, bn_t, bo_t, bt_t, gain, lim, coul, stic, nstd_t, res_t, quant, fmask,
               has_fraction, has_friction, noisy, noise, ref, st, ubuf,
               cm1, cm2, cw, cvec, cgy, cols, kdc, clim, cgain, rate, m, lb, ring,
               mi, dt, dev, yring):
@@ -144,19 +158,25 @@ def _build():
         c00, c01, c10, c11 = cm1[0, 0], cm1[0, 1], cm1[1, 0], cm1[1, 1]
         e00, e01, e10, e11 = cm2[0, 0], cm2[0, 1], cm2[1, 0], cm2[1, 1]
         k0_, k1_, g0_, g1_ = cvec[0, 0], cvec[0, 1], cvec[1, 0], cvec[1, 1]
+        w00, w10 = cw[0, 0], cw[1, 0]
         q0 = quant[0]
         q1 = quant[1]
         frac = 1 if has_fraction else 0
         fric = 1 if has_friction else 0
         noi = 1 if noisy else 0
-        yl_first = 1 if il == 0 else 0  # rows chosen by selects: a row read at a run-time index needs overlap checks
+        yl_first = 1 if il == 0 else 0  # rows chosen by selects: a row read at a run-time index needs a check
+        # Γ_y y over the measured columns: output 0, 1 or both in that order (selects, not loads at a chosen row)
+        use0 = 1 if cols[0] == 0 else 0
+        use1 = 1 if cols[ncols - 1] == 1 else 0
+        g00 = cgy[0, 0]
+        g10 = cgy[1, 0]
+        g01 = cgy[0, ncols - 1]
+        g11 = cgy[1, ncols - 1]
         for s in prange(seg0.shape[0]):
-            # unsigned: numba then leaves out its negative-index wrap, which would make every address a select
             j0 = np.uint64(seg0[s])
             w = seg1[s] - seg0[s]
             d = segd[s]
-            # the segment's rows in ``st``: at a constant distance from ``b`` (unsigned, as j0)
-            b = np.uint64(s * R * SEG)
+            b = np.uint64(s * R * SEGMENT)
             # ring positions, shared by the segment (the generic kernel's h, wpos, ypos)
             h = k0 % lb
             wpos = k0 % blen
@@ -167,52 +187,63 @@ def _build():
                 if noi:
                     for q in range(w):  # scenario-major noise into rows (scalar: its stride is 2 kB)
                         j = j0 + np.uint64(q)
-                        st[b + np.uint64((_R_NZ) * SEG + q)] = noise[j, kk, 0]
-                        st[b + np.uint64((_R_NZ + 1) * SEG + q)] = noise[j, kk, 1]
-                # --- sensors: y = C x, noise, quantisation; the predictor's Φᵐ x̂ ---
+                        st[_at(b, _R_NZ, q)] = noise[j, kk, 0]
+                        st[_at(b, _R_NZ + 1, q)] = noise[j, kk, 1]
+                # --- sensors y = C x and noise; LqgController's prediction Φᵐ x̂ + Σ w_j τ[k−m+j] ---
                 for q in range(w):
                     j = j0 + np.uint64(q)
-                    x0 = st[b + np.uint64((_R_X) * SEG + q)]
-                    x1 = st[b + np.uint64((_R_X + 1) * SEG + q)]
-                    x2 = st[b + np.uint64((_R_X + 2) * SEG + q)]
-                    x3 = st[b + np.uint64((_R_X + 3) * SEG + q)]
-                    s0 = c_t[0, 0, j] * x0 + c_t[0, 1, j] * x1 + c_t[0, 2, j] * x2 + c_t[0, 3, j] * x3
-                    s1 = c_t[1, 0, j] * x0 + c_t[1, 1, j] * x1 + c_t[1, 2, j] * x2 + c_t[1, 3, j] * x3
-                    st[b + np.uint64((_R_YT) * SEG + q)] = s0
-                    st[b + np.uint64((_R_YT + 1) * SEG + q)] = s1
-                    fa = st[b + np.uint64((_R_ACC + _A_FINITE) * SEG + q)]
+                    x0 = st[_at(b, _R_X, q)]
+                    x1 = st[_at(b, _R_X + 1, q)]
+                    x2 = st[_at(b, _R_X + 2, q)]
+                    x3 = st[_at(b, _R_X + 3, q)]
+                    s0 = co[0, 0] * x0 + co[0, 1] * x1 + co[0, 2] * x2 + co[0, 3] * x3
+                    s1 = co[1, 0] * x0 + co[1, 1] * x1 + co[1, 2] * x2 + co[1, 3] * x3
+                    st[_at(b, _R_YT, q)] = s0
+                    st[_at(b, _R_YT + 1, q)] = s1
+                    st[_at(b, _R_YL, q)] = s0 if yl_first else s1
+                    fa = st[_at(b, _R_ACC + _A_FINITE, q)]
                     fa = fa if (s0 - s0) == 0.0 else 0.0
                     fa = fa if (s1 - s1) == 0.0 else 0.0
-                    st[b + np.uint64((_R_ACC + _A_FINITE) * SEG + q)] = fa
-                    v0 = (s0 + nstd_t[0, j] * st[b + np.uint64((_R_NZ) * SEG + q)]) if noi else s0
-                    v1 = (s1 + nstd_t[1, j] * st[b + np.uint64((_R_NZ + 1) * SEG + q)]) if noi else s1
-                    st[b + np.uint64((_R_YM) * SEG + q)] = v0
-                    st[b + np.uint64((_R_YM + 1) * SEG + q)] = v1
-                    a0 = st[b + np.uint64((_R_HAT) * SEG + q)]
-                    a1 = st[b + np.uint64((_R_HAT + 1) * SEG + q)]
-                    st[b + np.uint64((_R_P) * SEG + q)] = c00 * a0 + c01 * a1
-                    st[b + np.uint64((_R_P + 1) * SEG + q)] = c10 * a0 + c11 * a1
+                    st[_at(b, _R_ACC + _A_FINITE, q)] = fa
+                    v0 = (s0 + nstd_t[0, j] * st[_at(b, _R_NZ, q)]) if noi else s0
+                    v1 = (s1 + nstd_t[1, j] * st[_at(b, _R_NZ + 1, q)]) if noi else s1
+                    st[_at(b, _R_YM, q)] = v0
+                    st[_at(b, _R_YM + 1, q)] = v1
+                    a0 = st[_at(b, _R_HAT, q)]
+                    a1 = st[_at(b, _R_HAT + 1, q)]
+                    bj = ring[h, j]  # the first of the predictor's m terms (m ≥ 1)
+                    st[_at(b, _R_P, q)] = (c00 * a0 + c01 * a1) + w00 * bj
+                    st[_at(b, _R_P + 1, q)] = (c10 * a0 + c11 * a1) + w10 * bj
+                # quantisation (its division only where some scenario quantises the output)
                 if q0:
                     for q in range(w):
                         rq = res_t[0, j0 + np.uint64(q)]
-                        v = st[b + np.uint64((_R_YM) * SEG + q)]
+                        v = st[_at(b, _R_YM, q)]
                         vq = np.round(v / rq) * rq
-                        st[b + np.uint64((_R_YM) * SEG + q)] = vq if rq > 0 else v
+                        st[_at(b, _R_YM, q)] = vq if rq > 0 else v
                 if q1:
                     for q in range(w):
                         rq = res_t[1, j0 + np.uint64(q)]
-                        v = st[b + np.uint64((_R_YM + 1) * SEG + q)]
+                        v = st[_at(b, _R_YM + 1, q)]
                         vq = np.round(v / rq) * rq
-                        st[b + np.uint64((_R_YM + 1) * SEG + q)] = vq if rq > 0 else v
-                # --- LqgController's prediction: Φᵐ x̂ + Σ w_j τ[k−m+j] (a loop per weight) ---
-                for jj in range(m):
-                    row = h + jj
-                    w0 = cw[0, jj]
-                    w1 = cw[1, jj]
+                        st[_at(b, _R_YM + 1, q)] = vq if rq > 0 else v
+                for jj in range(1, m - 1, 2):  # the others, two a loop (the sums' order is the generic kernel's)
+                    ra = h + jj
+                    rb = ra + 1
+                    wa0, wa1, wb0, wb1 = cw[0, jj], cw[1, jj], cw[0, jj + 1], cw[1, jj + 1]
                     for q in range(w):
-                        bj = ring[row, j0 + np.uint64(q)]
-                        st[b + np.uint64((_R_P) * SEG + q)] += w0 * bj
-                        st[b + np.uint64((_R_P + 1) * SEG + q)] += w1 * bj
+                        j = j0 + np.uint64(q)
+                        ba = ring[ra, j]
+                        bb = ring[rb, j]
+                        st[_at(b, _R_P, q)] = (st[_at(b, _R_P, q)] + wa0 * ba) + wb0 * bb
+                        st[_at(b, _R_P + 1, q)] = (st[_at(b, _R_P + 1, q)] + wa1 * ba) + wb1 * bb
+                if m % 2 == 0:  # the last, alone
+                    ra = h + m - 1
+                    wa0, wa1 = cw[0, m - 1], cw[1, m - 1]
+                    for q in range(w):
+                        ba = ring[ra, j0 + np.uint64(q)]
+                        st[_at(b, _R_P, q)] += wa0 * ba
+                        st[_at(b, _R_P + 1, q)] += wa1 * ba
                 rpos = wpos - d  # u[k − m], u[k − m − 1]: rows shared by the segment (one delay)
                 if rpos < 0:
                     rpos += blen
@@ -220,53 +251,54 @@ def _build():
                 if opos < 0:
                     opos += blen
                 now = 1 if d == 0 else 0  # u[k − 0] is this sample's, not yet in the line
-                in_w = 1 if k >= kw0 else 0
-                in_rate = 1 if k > kw0 else 0
-                in_half = 1 if k >= kh0 else 0
-                in_dev = 0
-                wi = 0
-                if nwin > 0 and k >= e0:
-                    wi = (k - e0) // ww
-                    if wi < nwin:
-                        in_dev = 1
-                    else:
-                        wi = 0
-                has_per = 1 if per > 0 else 0
-                # --- the controller's command, the drive, the plant, friction, metrics: one pass ---
+                # --- the controller's command ---
                 for q in range(w):
                     j = j0 + np.uint64(q)
-                    rprev = st[b + np.uint64((_R_RF) * SEG + q)]
+                    rprev = st[_at(b, _R_RF, q)]
                     d_r = rk - rprev
                     d_r = rate if d_r > rate else (-rate if d_r < -rate else d_r)
                     rfv = (rprev + d_r) if fin_rate else rk
-                    st[b + np.uint64((_R_RF) * SEG + q)] = rfv
-                    fb = k0_ * st[b + np.uint64((_R_P) * SEG + q)] + k1_ * st[b + np.uint64((_R_P + 1) * SEG + q)]
+                    st[_at(b, _R_RF, q)] = rfv
+                    fb = k0_ * st[_at(b, _R_P, q)] + k1_ * st[_at(b, _R_P + 1, q)]
                     t = -fb + kdc * rfv
                     t = clim if t > clim else (-clim if t < -clim else t)
                     acting = ring[h, j]
-                    a0 = st[b + np.uint64((_R_HAT) * SEG + q)]
-                    a1 = st[b + np.uint64((_R_HAT + 1) * SEG + q)]
-                    st[b + np.uint64((_R_HAT) * SEG + q)] = e00 * a0 + e01 * a1 + acting * g0_
-                    st[b + np.uint64((_R_HAT + 1) * SEG + q)] = e10 * a0 + e11 * a1 + acting * g1_
-                    st[b + np.uint64((_R_TAU) * SEG + q)] = t
+                    a0 = st[_at(b, _R_HAT, q)]
+                    a1 = st[_at(b, _R_HAT + 1, q)]
+                    n0 = e00 * a0 + e01 * a1 + acting * g0_
+                    n1 = e10 * a0 + e11 * a1 + acting * g1_
+                    y0 = st[_at(b, _R_YM, q)]
+                    y1 = st[_at(b, _R_YM + 1, q)]
+                    n0 = (n0 + g00 * y0) if use0 else n0
+                    n1 = (n1 + g10 * y0) if use0 else n1
+                    n0 = (n0 + g01 * y1) if use1 else n0
+                    n1 = (n1 + g11 * y1) if use1 else n1
+                    st[_at(b, _R_HAT, q)] = n0
+                    st[_at(b, _R_HAT + 1, q)] = n1
+                    st[_at(b, _R_TAU, q)] = t
                     u = t / cgain
                     # the drive trips on a non-finite command
-                    tr = st[b + np.uint64((_R_TRIP) * SEG + q)]
+                    tr = st[_at(b, _R_TRIP, q)]
                     bad = (tr == 0.0) & ((u - u) != 0.0)
-                    st[b + np.uint64((_R_FAULT) * SEG + q)] = k if bad else st[b + np.uint64((_R_FAULT) * SEG + q)]
+                    st[_at(b, _R_FAULT, q)] = k if bad else st[_at(b, _R_FAULT, q)]
                     tr = 1.0 if bad else tr
-                    st[b + np.uint64((_R_TRIP) * SEG + q)] = tr
+                    st[_at(b, _R_TRIP, q)] = tr
                     u = 0.0 if tr != 0.0 else u
-                    st[b + np.uint64((_R_U) * SEG + q)] = u
+                    st[_at(b, _R_U, q)] = u
+                # --- the drive, the plant, friction (a loop of its own: LLVM vectorises loops of this size) ---
+                for q in range(w):
+                    j = j0 + np.uint64(q)
+                    u = st[_at(b, _R_U, q)]
                     gi = gain[j]
                     li = lim[j]
-                    raw = gi * (u if now else ubuf[rpos, j])
+                    ub = ubuf[rpos, j]
+                    raw = gi * (u if now else ub)
                     tn = li if raw > li else (-li if raw < -li else raw)
                     satf = 1.0 if tn != raw else 0.0
-                    x0 = st[b + np.uint64((_R_X) * SEG + q)]
-                    x1 = st[b + np.uint64((_R_X + 1) * SEG + q)]
-                    x2 = st[b + np.uint64((_R_X + 2) * SEG + q)]
-                    x3 = st[b + np.uint64((_R_X + 3) * SEG + q)]
+                    x0 = st[_at(b, _R_X, q)]
+                    x1 = st[_at(b, _R_X + 1, q)]
+                    x2 = st[_at(b, _R_X + 2, q)]
+                    x3 = st[_at(b, _R_X + 3, q)]
                     f0 = ad_t[0, 0, j] * x0 + ad_t[0, 1, j] * x1 + ad_t[0, 2, j] * x2 + ad_t[0, 3, j] * x3 + bn_t[0, j] * tn
                     f1 = ad_t[1, 0, j] * x0 + ad_t[1, 1, j] * x1 + ad_t[1, 2, j] * x2 + ad_t[1, 3, j] * x3 + bn_t[1, j] * tn
                     f2 = ad_t[2, 0, j] * x0 + ad_t[2, 1, j] * x1 + ad_t[2, 2, j] * x2 + ad_t[2, 3, j] * x3 + bn_t[2, j] * tn
@@ -279,9 +311,10 @@ def _build():
                     f2 = (f2 + bo_t[2, j] * to) if frac else f2
                     f3 = (f3 + bo_t[3, j] * to) if frac else f3
                     satf = 1.0 if (frac != 0) & (to != raw_o) else satf
-                    tau_out = to if (frac != 0) & (fmask[j] != 0.0) else tn
+                    st[_at(b, _R_TO, q)] = to if (frac != 0) & (fmask[j] != 0.0) else tn
+                    st[_at(b, _R_SAT, q)] = satf
                     # implicit Coulomb friction with stiction (velocity state 1)
-                    st_old = st[b + np.uint64((_R_STUCK) * SEG + q)]
+                    st_old = st[_at(b, _R_STUCK, q)]
                     fst = f1 / bt_t[1, j]
                     cj = coul[j]
                     limit = stic[j] if st_old != 0.0 else cj
@@ -293,65 +326,67 @@ def _build():
                     f2 = (f2 - bt_t[2, j] * fr) if fric else f2
                     f3 = (f3 - bt_t[3, j] * fr) if fric else f3
                     f1 = 0.0 if (fric != 0) & (stk != 0.0) else f1
-                    st[b + np.uint64((_R_STUCK) * SEG + q)] = stk if fric else st_old
-                    st[b + np.uint64((_R_X) * SEG + q)] = f0
-                    st[b + np.uint64((_R_X + 1) * SEG + q)] = f1
-                    st[b + np.uint64((_R_X + 2) * SEG + q)] = f2
-                    st[b + np.uint64((_R_X + 3) * SEG + q)] = f3
-                    st[b + np.uint64((_R_TO) * SEG + q)] = tau_out
-                    st[b + np.uint64((_R_SAT) * SEG + q)] = satf
-                # --- metrics (tracking_metrics, loop_stable), selects on the sample's windows ---
+                    st[_at(b, _R_STUCK, q)] = stk if fric else st_old
+                    st[_at(b, _R_X, q)] = f0
+                    st[_at(b, _R_X + 1, q)] = f1
+                    st[_at(b, _R_X + 2, q)] = f2
+                    st[_at(b, _R_X + 3, q)] = f3
+                # --- metrics (tracking_metrics, loop_stable), the rings written ---
+                in_w = 1 if k >= kw0 else 0
+                in_half = 1 if k >= kh0 else 0
+                in_dev = 0
+                wi = 0
+                if nwin > 0 and k >= e0:
+                    wi = (k - e0) // ww
+                    if wi < nwin:
+                        in_dev = 1
+                    else:
+                        wi = 0
+                has_per = 1 if per > 0 else 0
+                if k > kw0:  # the torque rate, its division only in its window
+                    for q in range(w):
+                        dr = (st[_at(b, _R_TO, q)] - st[_at(b, _R_ACC + _A_PREV_TAU, q)]) / dt
+                        st[_at(b, _R_ACC + _A_RATE2, q)] += dr * dr
                 for q in range(w):
                     j = j0 + np.uint64(q)
-                    tau_out = st[b + np.uint64((_R_TO) * SEG + q)]
-                    satf = st[b + np.uint64((_R_SAT) * SEG + q)]
-                    yl = st[b + np.uint64((_R_YT) * SEG + q)] if yl_first else st[b + np.uint64((_R_YT + 1) * SEG + q)]
-                    fa = st[b + np.uint64((_R_ACC + _A_FINITE) * SEG + q)]
-                    st[b + np.uint64((_R_ACC + _A_FINITE) * SEG + q)] = fa if (tau_out - tau_out) == 0.0 else 0.0
+                    tau_out = st[_at(b, _R_TO, q)]
+                    satf = st[_at(b, _R_SAT, q)]
+                    yl = st[_at(b, _R_YL, q)]
+                    fa = st[_at(b, _R_ACC + _A_FINITE, q)]
+                    st[_at(b, _R_ACC + _A_FINITE, q)] = fa if (tau_out - tau_out) == 0.0 else 0.0
                     a_t = abs(tau_out)
-                    pk = st[b + np.uint64((_R_ACC + _A_PEAK_TAU) * SEG + q)]
-                    st[b + np.uint64((_R_ACC + _A_PEAK_TAU) * SEG + q)] = a_t if ((a_t > pk) | (a_t != a_t)) & (pk == pk) else pk
+                    pk = st[_at(b, _R_ACC + _A_PEAK_TAU, q)]
+                    st[_at(b, _R_ACC + _A_PEAK_TAU, q)] = a_t if ((a_t > pk) | (a_t != a_t)) & (pk == pk) else pk
                     a_y = abs(yl)
-                    pk = st[b + np.uint64((_R_ACC + _A_PEAK_Y) * SEG + q)]
-                    st[b + np.uint64((_R_ACC + _A_PEAK_Y) * SEG + q)] = a_y if ((a_y > pk) | (a_y != a_y)) & (pk == pk) else pk
+                    pk = st[_at(b, _R_ACC + _A_PEAK_Y, q)]
+                    st[_at(b, _R_ACC + _A_PEAK_Y, q)] = a_y if ((a_y > pk) | (a_y != a_y)) & (pk == pk) else pk
                     e_ = yl - rk
-                    v = st[b + np.uint64((_R_ACC + _A_E2) * SEG + q)]
-                    st[b + np.uint64((_R_ACC + _A_E2) * SEG + q)] = (v + e_ * e_) if in_w else v
-                    v = st[b + np.uint64((_R_ACC + _A_Y2) * SEG + q)]
-                    st[b + np.uint64((_R_ACC + _A_Y2) * SEG + q)] = (v + yl * yl) if in_w else v
-                    v = st[b + np.uint64((_R_ACC + _A_R2) * SEG + q)]
-                    st[b + np.uint64((_R_ACC + _A_R2) * SEG + q)] = (v + rk * rk) if in_w else v
-                    v = st[b + np.uint64((_R_ACC + _A_SAT_W) * SEG + q)]
-                    st[b + np.uint64((_R_ACC + _A_SAT_W) * SEG + q)] = (v + satf) if in_w else v
-                    dr = (tau_out - st[b + np.uint64((_R_ACC + _A_PREV_TAU) * SEG + q)]) / dt
-                    v = st[b + np.uint64((_R_ACC + _A_RATE2) * SEG + q)]
-                    st[b + np.uint64((_R_ACC + _A_RATE2) * SEG + q)] = (v + dr * dr) if in_rate else v
-                    st[b + np.uint64((_R_ACC + _A_PREV_TAU) * SEG + q)] = tau_out
-                    pk = st[b + np.uint64((_R_ACC + _A_MAX_Y_HALF) * SEG + q)]
-                    st[b + np.uint64((_R_ACC + _A_MAX_Y_HALF) * SEG + q)] = a_y if (in_half != 0) & ((a_y > pk) | (a_y != a_y)) & (pk == pk) else pk
-                    v = st[b + np.uint64((_R_ACC + _A_SAT_HALF) * SEG + q)]
-                    st[b + np.uint64((_R_ACC + _A_SAT_HALF) * SEG + q)] = (v + satf) if in_half else v
+                    v = st[_at(b, _R_ACC + _A_E2, q)]
+                    st[_at(b, _R_ACC + _A_E2, q)] = (v + e_ * e_) if in_w else v
+                    v = st[_at(b, _R_ACC + _A_Y2, q)]
+                    st[_at(b, _R_ACC + _A_Y2, q)] = (v + yl * yl) if in_w else v
+                    v = st[_at(b, _R_ACC + _A_R2, q)]
+                    st[_at(b, _R_ACC + _A_R2, q)] = (v + rk * rk) if in_w else v
+                    v = st[_at(b, _R_ACC + _A_SAT_W, q)]
+                    st[_at(b, _R_ACC + _A_SAT_W, q)] = (v + satf) if in_w else v
+                    st[_at(b, _R_ACC + _A_PREV_TAU, q)] = tau_out
+                    pk = st[_at(b, _R_ACC + _A_MAX_Y_HALF, q)]
+                    st[_at(b, _R_ACC + _A_MAX_Y_HALF, q)] = (a_y if (in_half != 0) & ((a_y > pk) | (a_y != a_y))
+                                                             & (pk == pk) else pk)
+                    v = st[_at(b, _R_ACC + _A_SAT_HALF, q)]
+                    st[_at(b, _R_ACC + _A_SAT_HALF, q)] = (v + satf) if in_half else v
                     yo = yring[ypos, j]
                     d_ = (yl - yo) if has_per else yl
                     v = dev[wi, j]
                     dev[wi, j] = (v + d_ * d_) if in_dev else v
                     yring[ypos, j] = yl if has_per else yo
-                # --- after the pass: the torque into the controller's ring, the command into the drive's ---
+                # the torque into the controller's ring, the command into the drive's line
                 for q in range(w):
-                    ring[h, j0 + np.uint64(q)] = st[b + np.uint64((_R_TAU) * SEG + q)]
-                for q in range(w):
-                    ring[h + lb, j0 + np.uint64(q)] = st[b + np.uint64((_R_TAU) * SEG + q)]
-                for q in range(w):
-                    ubuf[wpos, j0 + np.uint64(q)] = st[b + np.uint64((_R_U) * SEG + q)]
-                # --- the estimator's measured outputs: x̂ += Γ_y y (a loop per column) ---
-                for jj in range(ncols):
-                    c_first = 1 if cols[jj] == 0 else 0
-                    gy0 = cgy[0, jj]
-                    gy1 = cgy[1, jj]
-                    for q in range(w):
-                        yv = st[b + np.uint64((_R_YM) * SEG + q)] if c_first else st[b + np.uint64((_R_YM + 1) * SEG + q)]
-                        st[b + np.uint64((_R_HAT) * SEG + q)] += gy0 * yv
-                        st[b + np.uint64((_R_HAT + 1) * SEG + q)] += gy1 * yv
+                    j = j0 + np.uint64(q)
+                    t = st[_at(b, _R_TAU, q)]
+                    ring[h, j] = t
+                    ring[h + lb, j] = t
+                    ubuf[wpos, j] = st[_at(b, _R_U, q)]
                 if per > 0:
                     ypos += 1
                     if ypos == per:
@@ -394,7 +429,7 @@ def run(plant, spec, ref, *, mi, dt_m, n_acc, n_ring, seed, ids, threads, progre
     seg1 = np.array(seg1, dtype=np.int64)
     segd = np.ascontiguousarray(dsort[seg0])
     p = lambda a: _soa(np.asarray(a)[order])  # noqa: E731
-    c_t, ad_t = p(plant.c), p(plant.ad)
+    co, ad_t = np.ascontiguousarray(plant.c[0], dtype=float), p(plant.ad)
     bn_t, bo_t, bt_t = p(plant.b_new), p(plant.b_old), p(plant.b_torque)
     gain, lim = p(plant.torque_per_amp_nm), p(plant.torque_limit_nm)
     coul, stic = p(plant.coulomb_nm), p(plant.stiction_nm)
@@ -421,7 +456,7 @@ def run(plant, spec, ref, *, mi, dt_m, n_acc, n_ring, seed, ids, threads, progre
     kdc, clim, cgain, rate = (float(v) for v in spec.cf[:4])
     cw = np.ascontiguousarray(spec.cw)
     cols = np.ascontiguousarray(spec.cols, dtype=np.int64)
-    cgy = np.ascontiguousarray(spec.cgy) if cols.size else np.zeros((2, 1))
+    cgy = np.ascontiguousarray(spec.cgy)
     ref_c = np.ascontiguousarray(ref, dtype=float)
     if noisy:
         gens = [np.random.default_rng(np.random.SeedSequence(seed, spawn_key=(int(i),))) for i in ids[order]]
@@ -436,7 +471,7 @@ def run(plant, spec, ref, *, mi, dt_m, n_acc, n_ring, seed, ids, threads, progre
             k1 = min(k0 + block_len, n_steps)
             for j, g in enumerate(gens):  # the numpy path's streams, each scenario's block drawn in place
                 g.standard_normal(out=noise[j])
-            fn(k0, k1, seg0, seg1, segd, c_t, ad_t, bn_t, bo_t, bt_t, gain, lim, coul, stic, nstd_t, res_t, quant,
+            fn(k0, k1, seg0, seg1, segd, co, ad_t, bn_t, bo_t, bt_t, gain, lim, coul, stic, nstd_t, res_t, quant,
                fmask, has_fraction, has_friction, noisy, noise, ref_c, st, ubuf,
                np.ascontiguousarray(spec.cm1), np.ascontiguousarray(spec.cm2), cw, np.ascontiguousarray(spec.cvec),
                cgy, cols, kdc, clim, cgain, rate, m, lb, ring, mi, float(dt_m), dev, yring)
