@@ -116,15 +116,13 @@ _R_TRIP = 8       # drive tripped (0/1)
 _R_FAULT = 9      # fault sample (float: exact below 2⁵³), −1 if none
 _R_ACC = 10       # the metric accumulators _A_E2.._A_PEAK_Y (11)
 _R_P = 21         # the predictor's sums (2)
-_R_YT = 23        # true outputs (2)
-_R_YM = 25        # measured outputs (2)
-_R_TAU = 27       # the controller's torque (into its ring after the pass)
-_R_U = 28         # the command (into the drive's delay line after the pass)
-_R_NZ = 29        # this sample's noise (2)
-_R_TO = 31        # the torque in effect (tau_out), for the metrics
-_R_SAT = 32       # saturated (0/1)
-_R_YL = 33        # the true LVDT (the metrics' output)
-R_ROWS = 34
+_R_YM = 23        # measured outputs (2)
+_R_TAU = 25       # the controller's torque (into its ring after the pass)
+_R_U = 26         # the command (into the drive's delay line after the pass)
+_R_NZ = 27        # this sample's noise (2)
+_R_TO = 29        # the torque in effect (tau_out): the next sample's previous one
+_R_YL = 30        # the true LVDT (the metrics' output)
+R_ROWS = 31
 
 
 def _at(b, row, q):
@@ -198,8 +196,6 @@ def _build():
                     x3 = st[_at(b, _R_X + 3, q)]
                     s0 = co[0, 0] * x0 + co[0, 1] * x1 + co[0, 2] * x2 + co[0, 3] * x3
                     s1 = co[1, 0] * x0 + co[1, 1] * x1 + co[1, 2] * x2 + co[1, 3] * x3
-                    st[_at(b, _R_YT, q)] = s0
-                    st[_at(b, _R_YT + 1, q)] = s1
                     st[_at(b, _R_YL, q)] = s0 if yl_first else s1
                     fa = st[_at(b, _R_ACC + _A_FINITE, q)]
                     fa = fa if (s0 - s0) == 0.0 else 0.0
@@ -227,19 +223,31 @@ def _build():
                         v = st[_at(b, _R_YM + 1, q)]
                         vq = np.round(v / rq) * rq
                         st[_at(b, _R_YM + 1, q)] = vq if rq > 0 else v
-                for jj in range(1, m - 1, 2):  # the others, two a loop (the sums' order is the generic kernel's)
+                jj = 1  # the other terms, three a loop (each sum in the generic kernel's order)
+                while jj + 2 < m:
                     ra = h + jj
-                    rb = ra + 1
+                    wa0, wa1, wb0, wb1, wc0, wc1 = cw[0, jj], cw[1, jj], cw[0, jj + 1], cw[1, jj + 1], cw[0, jj + 2], \
+                        cw[1, jj + 2]
+                    for q in range(w):
+                        j = j0 + np.uint64(q)
+                        ba = ring[ra, j]
+                        bb = ring[ra + 1, j]
+                        bc = ring[ra + 2, j]
+                        st[_at(b, _R_P, q)] = ((st[_at(b, _R_P, q)] + wa0 * ba) + wb0 * bb) + wc0 * bc
+                        st[_at(b, _R_P + 1, q)] = ((st[_at(b, _R_P + 1, q)] + wa1 * ba) + wb1 * bb) + wc1 * bc
+                    jj += 3
+                if m - jj == 2:
+                    ra = h + jj
                     wa0, wa1, wb0, wb1 = cw[0, jj], cw[1, jj], cw[0, jj + 1], cw[1, jj + 1]
                     for q in range(w):
                         j = j0 + np.uint64(q)
                         ba = ring[ra, j]
-                        bb = ring[rb, j]
+                        bb = ring[ra + 1, j]
                         st[_at(b, _R_P, q)] = (st[_at(b, _R_P, q)] + wa0 * ba) + wb0 * bb
                         st[_at(b, _R_P + 1, q)] = (st[_at(b, _R_P + 1, q)] + wa1 * ba) + wb1 * bb
-                if m % 2 == 0:  # the last, alone
-                    ra = h + m - 1
-                    wa0, wa1 = cw[0, m - 1], cw[1, m - 1]
+                elif m - jj == 1:
+                    ra = h + jj
+                    wa0, wa1 = cw[0, jj], cw[1, jj]
                     for q in range(w):
                         ba = ring[ra, j0 + np.uint64(q)]
                         st[_at(b, _R_P, q)] += wa0 * ba
@@ -251,7 +259,19 @@ def _build():
                 if opos < 0:
                     opos += blen
                 now = 1 if d == 0 else 0  # u[k − 0] is this sample's, not yet in the line
-                # --- the controller's command ---
+                # the sample's metric windows
+                in_w = 1 if k >= kw0 else 0
+                in_half = 1 if k >= kh0 else 0
+                in_dev = 0
+                wi = 0
+                if nwin > 0 and k >= e0:
+                    wi = (k - e0) // ww
+                    if wi < nwin:
+                        in_dev = 1
+                    else:
+                        wi = 0
+                has_per = 1 if per > 0 else 0
+                # --- the controller's command, the drive, the plant, friction, the metrics: one loop ---
                 for q in range(w):
                     j = j0 + np.uint64(q)
                     rprev = st[_at(b, _R_RF, q)]
@@ -285,10 +305,7 @@ def _build():
                     st[_at(b, _R_TRIP, q)] = tr
                     u = 0.0 if tr != 0.0 else u
                     st[_at(b, _R_U, q)] = u
-                # --- the drive, the plant, friction (a loop of its own: LLVM vectorises loops of this size) ---
-                for q in range(w):
-                    j = j0 + np.uint64(q)
-                    u = st[_at(b, _R_U, q)]
+                    # the drive: delay, saturation
                     gi = gain[j]
                     li = lim[j]
                     ub = ubuf[rpos, j]
@@ -311,8 +328,8 @@ def _build():
                     f2 = (f2 + bo_t[2, j] * to) if frac else f2
                     f3 = (f3 + bo_t[3, j] * to) if frac else f3
                     satf = 1.0 if (frac != 0) & (to != raw_o) else satf
-                    st[_at(b, _R_TO, q)] = to if (frac != 0) & (fmask[j] != 0.0) else tn
-                    st[_at(b, _R_SAT, q)] = satf
+                    tau_out = to if (frac != 0) & (fmask[j] != 0.0) else tn
+                    st[_at(b, _R_TO, q)] = tau_out
                     # implicit Coulomb friction with stiction (velocity state 1)
                     st_old = st[_at(b, _R_STUCK, q)]
                     fst = f1 / bt_t[1, j]
@@ -331,26 +348,7 @@ def _build():
                     st[_at(b, _R_X + 1, q)] = f1
                     st[_at(b, _R_X + 2, q)] = f2
                     st[_at(b, _R_X + 3, q)] = f3
-                # --- metrics (tracking_metrics, loop_stable), the rings written ---
-                in_w = 1 if k >= kw0 else 0
-                in_half = 1 if k >= kh0 else 0
-                in_dev = 0
-                wi = 0
-                if nwin > 0 and k >= e0:
-                    wi = (k - e0) // ww
-                    if wi < nwin:
-                        in_dev = 1
-                    else:
-                        wi = 0
-                has_per = 1 if per > 0 else 0
-                if k > kw0:  # the torque rate, its division only in its window
-                    for q in range(w):
-                        dr = (st[_at(b, _R_TO, q)] - st[_at(b, _R_ACC + _A_PREV_TAU, q)]) / dt
-                        st[_at(b, _R_ACC + _A_RATE2, q)] += dr * dr
-                for q in range(w):
-                    j = j0 + np.uint64(q)
-                    tau_out = st[_at(b, _R_TO, q)]
-                    satf = st[_at(b, _R_SAT, q)]
+                    # the metrics (tracking_metrics, loop_stable): selects on the sample's windows
                     yl = st[_at(b, _R_YL, q)]
                     fa = st[_at(b, _R_ACC + _A_FINITE, q)]
                     st[_at(b, _R_ACC + _A_FINITE, q)] = fa if (tau_out - tau_out) == 0.0 else 0.0
@@ -369,7 +367,6 @@ def _build():
                     st[_at(b, _R_ACC + _A_R2, q)] = (v + rk * rk) if in_w else v
                     v = st[_at(b, _R_ACC + _A_SAT_W, q)]
                     st[_at(b, _R_ACC + _A_SAT_W, q)] = (v + satf) if in_w else v
-                    st[_at(b, _R_ACC + _A_PREV_TAU, q)] = tau_out
                     pk = st[_at(b, _R_ACC + _A_MAX_Y_HALF, q)]
                     st[_at(b, _R_ACC + _A_MAX_Y_HALF, q)] = (a_y if (in_half != 0) & ((a_y > pk) | (a_y != a_y))
                                                              & (pk == pk) else pk)
@@ -380,13 +377,18 @@ def _build():
                     v = dev[wi, j]
                     dev[wi, j] = (v + d_ * d_) if in_dev else v
                     yring[ypos, j] = yl if has_per else yo
+                if k > kw0:  # the torque rate, its division only in its window
+                    for q in range(w):
+                        dr = (st[_at(b, _R_TO, q)] - st[_at(b, _R_ACC + _A_PREV_TAU, q)]) / dt
+                        st[_at(b, _R_ACC + _A_RATE2, q)] += dr * dr
                 # the torque into the controller's ring, the command into the drive's line
                 for q in range(w):
                     j = j0 + np.uint64(q)
-                    t = st[_at(b, _R_TAU, q)]
-                    ring[h, j] = t
-                    ring[h + lb, j] = t
+                    ring[h, j] = st[_at(b, _R_TAU, q)]
                     ubuf[wpos, j] = st[_at(b, _R_U, q)]
+                    st[_at(b, _R_ACC + _A_PREV_TAU, q)] = st[_at(b, _R_TO, q)]
+                for q in range(w):  # a loop of its own: two rows of one argument would need an overlap check
+                    ring[h + lb, j0 + np.uint64(q)] = st[_at(b, _R_TAU, q)]
                 if per > 0:
                     ypos += 1
                     if ypos == per:
