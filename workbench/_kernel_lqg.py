@@ -64,6 +64,22 @@ def enabled() -> bool:
     return _enabled
 
 
+def warm_up() -> None:
+    """Compile the fast path (or load it from numba's cache) with a short run of the report's LQG on the knee."""
+    from . import kernel
+    from .controllers import make_controller
+    from .params import retuned_build
+    from .sim import knee_plant
+
+    global _enabled
+    old = _enabled
+    _enabled = True
+    try:
+        kernel.sweep_metrics(knee_plant([retuned_build()]), make_controller("lqg"), np.zeros(8))
+    finally:
+        _enabled = old
+
+
 def _check_layout():
     from . import kernel
 

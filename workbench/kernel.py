@@ -1167,3 +1167,6 @@ def warm_up() -> None:
     plant = discrete_plant(np.array([[0.0, 1.0], [0.0, -1.0]]), np.array([0.0, 1.0]), np.eye(2), dt_s=1e-3,
                            coulomb_nm=0.1, noise_std=1e-3, resolution=1e-4)
     simulate_compiled(plant, PidController(PidGains(kp=1.0, ki=0.0, kd=0.0), dt_s=1e-3), np.zeros(2))
+    from . import _kernel_lqg
+
+    _kernel_lqg.warm_up()  # the vectorised path sweep_metrics takes for the report's LQG on the knee
