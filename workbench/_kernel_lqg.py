@@ -239,7 +239,26 @@ def _build():
                         v = st[_at(b, _R_YM + 1, q)]
                         vq = np.round(v / rq) * rq
                         st[_at(b, _R_YM + 1, q)] = vq if rq > 0 else v
-                jj = 1  # the other terms, three a loop (each sum in the generic kernel's order)
+                jj = 1  # the other terms, six or three a loop (each sum in the generic kernel's order)
+                while jj + 5 < m:
+                    ra = h + jj
+                    wa0, wa1, wb0, wb1, wc0, wc1 = cw[0, jj], cw[1, jj], cw[0, jj + 1], cw[1, jj + 1], cw[0, jj + 2], \
+                        cw[1, jj + 2]
+                    wd0, wd1, we0, we1, wf0, wf1 = cw[0, jj + 3], cw[1, jj + 3], cw[0, jj + 4], cw[1, jj + 4], \
+                        cw[0, jj + 5], cw[1, jj + 5]
+                    for q in range(w):
+                        j = j0 + np.uint64(q)
+                        ba = ring[ra, j]
+                        bb = ring[ra + 1, j]
+                        bc = ring[ra + 2, j]
+                        bd = ring[ra + 3, j]
+                        be = ring[ra + 4, j]
+                        bf = ring[ra + 5, j]
+                        st[_at(b, _R_P, q)] = (((((st[_at(b, _R_P, q)] + wa0 * ba) + wb0 * bb) + wc0 * bc) + wd0 * bd)
+                                               + we0 * be) + wf0 * bf
+                        st[_at(b, _R_P + 1, q)] = (((((st[_at(b, _R_P + 1, q)] + wa1 * ba) + wb1 * bb) + wc1 * bc)
+                                                   + wd1 * bd) + we1 * be) + wf1 * bf
+                    jj += 6
                 while jj + 2 < m:
                     ra = h + jj
                     wa0, wa1, wb0, wb1, wc0, wc1 = cw[0, jj], cw[1, jj], cw[0, jj + 1], cw[1, jj + 1], cw[0, jj + 2], \
