@@ -76,6 +76,16 @@ def test_sticking_saturation_and_whole_and_fractional_delays():
     assert fast.saturated_fraction[3] > 0
 
 
+def test_options_off():
+    # every delay a whole number of samples (no b_old), no friction, no saturation (an infinite limit),
+    # no sensors: the batch-wide flags off, the selects keep the values untouched
+    plant = knee_plant([P, P.replace(delay_s=5e-3), P.replace(delay_s=9e-3)], friction=False, saturation=False,
+                       sensors=False)
+    assert not (plant.delay_fraction > 0).any() and not (plant.stiction_nm > 0).any()
+    fast, slow = _both(plant, REF)
+    _assert_same(fast, slow)
+
+
 def test_blow_up_and_nan_reference_trip_the_drive():
     # scenario 1's plant made unstable (Φ tripled: its state reaches inf, then NaN), and a NaN in the
     # reference at sample 150 for all: the command turns NaN, the drive trips at that sample

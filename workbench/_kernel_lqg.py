@@ -138,7 +138,8 @@ _R_U = 26         # the command (into the drive's delay line after the pass)
 _R_NZ = 27        # this sample's noise (2)
 _R_TO = 29        # the torque in effect (tau_out): the next sample's previous one
 _R_YL = 30        # the true LVDT (the metrics' output)
-R_ROWS = 31
+_R_SAT = 31       # saturated (0/1), for the window's metrics
+R_ROWS = 32
 
 
 def _at(b, row, q):
@@ -393,25 +394,27 @@ def _build():
                     a_y = abs(yl)
                     pk = st[_at(b, _R_ACC + _A_PEAK_Y, q)]
                     st[_at(b, _R_ACC + _A_PEAK_Y, q)] = a_y if ((a_y > pk) | (a_y != a_y)) & (pk == pk) else pk
-                    e_ = yl - rk
-                    v = st[_at(b, _R_ACC + _A_E2, q)]
-                    st[_at(b, _R_ACC + _A_E2, q)] = (v + e_ * e_) if in_w else v
-                    v = st[_at(b, _R_ACC + _A_Y2, q)]
-                    st[_at(b, _R_ACC + _A_Y2, q)] = (v + yl * yl) if in_w else v
-                    v = st[_at(b, _R_ACC + _A_R2, q)]
-                    st[_at(b, _R_ACC + _A_R2, q)] = (v + rk * rk) if in_w else v
-                    v = st[_at(b, _R_ACC + _A_SAT_W, q)]
-                    st[_at(b, _R_ACC + _A_SAT_W, q)] = (v + satf) if in_w else v
-                    pk = st[_at(b, _R_ACC + _A_MAX_Y_HALF, q)]
-                    st[_at(b, _R_ACC + _A_MAX_Y_HALF, q)] = (a_y if (in_half != 0) & ((a_y > pk) | (a_y != a_y))
-                                                             & (pk == pk) else pk)
-                    v = st[_at(b, _R_ACC + _A_SAT_HALF, q)]
-                    st[_at(b, _R_ACC + _A_SAT_HALF, q)] = (v + satf) if in_half else v
+                    st[_at(b, _R_SAT, q)] = satf
                     yo = yring[ypos, j]
                     d_ = (yl - yo) if has_per else yl
                     v = dev[wi, j]
                     dev[wi, j] = (v + d_ * d_) if in_dev else v
                     yring[ypos, j] = yl if has_per else yo
+                # the windows' sums in loops of their own, run only in their windows (the second half, the last window_s)
+                if in_half:
+                    for q in range(w):
+                        a_y = abs(st[_at(b, _R_YL, q)])
+                        pk = st[_at(b, _R_ACC + _A_MAX_Y_HALF, q)]
+                        st[_at(b, _R_ACC + _A_MAX_Y_HALF, q)] = a_y if ((a_y > pk) | (a_y != a_y)) & (pk == pk) else pk
+                        st[_at(b, _R_ACC + _A_SAT_HALF, q)] += st[_at(b, _R_SAT, q)]
+                if in_w:
+                    for q in range(w):
+                        yl = st[_at(b, _R_YL, q)]
+                        e_ = yl - rk
+                        st[_at(b, _R_ACC + _A_E2, q)] += e_ * e_
+                        st[_at(b, _R_ACC + _A_Y2, q)] += yl * yl
+                        st[_at(b, _R_ACC + _A_R2, q)] += rk * rk
+                        st[_at(b, _R_ACC + _A_SAT_W, q)] += st[_at(b, _R_SAT, q)]
                 if k > kw0:  # the torque rate, its division only in its window
                     for q in range(w):
                         dr = (st[_at(b, _R_TO, q)] - st[_at(b, _R_ACC + _A_PREV_TAU, q)]) / dt
