@@ -16,6 +16,7 @@ import pytest
 
 from workbench import _kernel_lqg, kernel
 from workbench.control.robustness import sine_reference
+from workbench.control.lqg import LqgController, report_lqg
 from workbench.controllers import make_controller
 from workbench.params import retuned_build
 from workbench.sim import knee_plant, simulate
@@ -29,8 +30,8 @@ def _drawn(n: int, seed: int = 0):
     return [scenario_params(r) for r in t.drop(columns="scenario").to_dict(orient="records")]
 
 
-def _both(plant, ref, *, seed=0, scenario_ids=None, window_s=0.2):
-    ctrl = make_controller("lqg")
+def _both(plant, ref, *, seed=0, scenario_ids=None, window_s=0.2, ctrl=None):
+    ctrl = make_controller("lqg") if ctrl is None else ctrl
     spec = kernel._spec(ctrl, plant.n_outputs)
     assert _kernel_lqg.reason(plant, spec) is None  # the case the fast path is for
     fast = kernel.sweep_metrics(plant, ctrl, ref, seed=seed, scenario_ids=scenario_ids, window_s=window_s)
@@ -86,6 +87,17 @@ def test_options_off():
     _assert_same(fast, slow)
 
 
+@pytest.mark.parametrize("m, rate", [(1, np.inf), (3, np.inf), (5, 0.02), (9, np.inf), (14, 0.02)])
+def test_predictor_lengths_and_reference_rate(m, rate):
+    # the predictor's m terms in loops of six, three, two and one: m = 1, 3, 5, 9, 14 run each kind;
+    # a rate-limited reference filter (finite rate) on two of them
+    ctrl = LqgController(report_lqg(P), dt_s=DT_S, delay_s=m * DT_S, torque_per_amp_nm=P.torque_per_amp_nm,
+                         torque_limit_nm=P.torque_limit_nm, reference_rate_limit_m_per_s=rate)
+    assert ctrl.m == m
+    fast, slow = _both(knee_plant(_drawn(9, seed=3)), REF, ctrl=ctrl)
+    _assert_same(fast, slow)
+
+
 def test_blow_up_and_nan_reference_trip_the_drive():
     # scenario 1's plant made unstable (Φ tripled: its state reaches inf, then NaN), and a NaN in the
     # reference at sample 150 for all: the command turns NaN, the drive trips at that sample
@@ -121,5 +133,9 @@ def test_taken_only_for_the_report_lqg_on_the_knee():
     assert _kernel_lqg.reason(plant, kernel._spec(make_controller("lqg"), 2)) is None
     assert _kernel_lqg.reason(plant, kernel._spec(make_controller("lqg_kf"), 2)) is not None
     assert _kernel_lqg.reason(plant, kernel._spec(make_controller("pid"), 2)) is not None
+    for mode in ("aligned", "none"):
+        c = LqgController(report_lqg(P), dt_s=DT_S, delay_s=P.delay_s, torque_per_amp_nm=P.torque_per_amp_nm,
+                          delay_compensation=mode)
+        assert _kernel_lqg.reason(plant, kernel._spec(c, 2)) is not None
     second = knee_plant(_drawn(2), order=2)
     assert _kernel_lqg.reason(second, kernel._spec(make_controller("lqg"), 2)) is not None
