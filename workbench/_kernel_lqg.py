@@ -4,30 +4,41 @@
 controller kind chosen per sample, the state in rows of memory). For the case most sweeps,
 border searches and studies run, the report's LQG (:class:`workbench.control.lqg.LqgController`
 with the 2-state design model and the delay predictor: the kernel's ``two`` branch) on the
-4-state knee plant, metrics accumulated in the loop, this module steps a whole segment of
-scenarios at once: structure-of-arrays with the scenarios contiguous and innermost (state
-``(rows, N)``, parameters transposed the same way), the time loop outside, and for each sample
-a few loops over the segment's scenarios with no branch per scenario (min/max written as
-selects, the plant's options as selects on flags the whole batch shares), which LLVM turns
-into packed AVX instructions (``vmulpd``/``vaddpd``/``vdivpd``/``vcmppd``/``vblendmpd`` on ymm:
-see ``tests/test_kernel_fast.py``, which checks the compiled code). No fastmath: every scenario's
-arithmetic is the generic kernel's, the same operations in the same order, so the metrics are
-the same to the bit (the test: every field equal).
+4-state knee plant, metrics accumulated in the loop, ``sweep_metrics`` calls this module
+instead: it steps a whole segment of scenarios at once, structure-of-arrays with the scenarios
+contiguous and innermost (state and parameters as rows of scenarios), the time loop outside
+and, for each sample, a few loops over the segment's scenarios with no branch per scenario
+(min/max, the trip, friction's stick-or-slip as selects; the plant's options as selects on flags
+the whole batch shares), which LLVM compiles to packed AVX instructions (``vmulpd``, ``vaddpd``,
+``vdivpd``, ``vcmppd``, ``vroundpd`` on ymm registers; the benchmark counts them, numba's
+``inspect_asm`` in a fresh process: ``benchmarks/bench_kernel.py``). Segments run in parallel
+(``prange``). No fastmath: every scenario's arithmetic is the generic kernel's, the same
+operations in the same order, so the metrics are the same to the bit
+(``tests/test_kernel_fast.py``: every field equal).
 
-What makes it vectorisable:
+What it takes to vectorise (each found by LLVM's vectoriser remarks):
 
-* the plant's delay line is read at a row the whole segment shares: the scenarios are sorted
-  by their whole-sample delay and a segment holds scenarios of one delay (a gather per lane
-  would keep LLVM from vectorising: it does not use gathers on this CPU);
-* the noise, drawn from the same per-scenario numpy Generators as :func:`workbench.sim._noise_source`
-  (straight into the block in the sorted order, no ``np.stack`` copy), is copied per sample into a
-  contiguous row (one scalar loop), since its layout is scenario-major;
-* the loops are in the body of a ``prange`` (numba's parfor gufunc), whose array arguments numba
-  marks ``noalias`` (no view of one array is taken), so LLVM needs no run-time overlap checks.
+* the plant's delay line is read at a row the whole segment shares: the scenarios are sorted by
+  their whole-sample delay and a segment holds scenarios of one delay (LLVM does not use
+  gathers on this CPU, so a row per lane keeps the loop scalar);
+* indices unsigned (numba then leaves out its negative-index wrap, a select per address);
+* the state a loop reads and writes at several rows lives in one flat array, ``st``, its rows a
+  compile-time constant apart (rows of a 2-D array are a run-time stride apart, each pair an
+  overlap check, and past eight LLVM gives up); a row is never chosen at run time for a load
+  (``a if flag else b`` of two loads becomes a load from a chosen address: the same);
+* the loops are in a ``prange`` body, whose array arguments numba marks ``noalias`` when its
+  alias analysis finds none, and it counts any copied ``bool`` local as one: flags are ints;
+* loops stay of moderate size (one loop per sample step of the controller, drive, plant and
+  metrics; the predictor's sums, the quantisation and the windows' sums in loops of their own).
+
+The noise: the same per-scenario numpy Generators as :func:`workbench.sim._noise_source`, drawn
+block by block straight into the block array in the sorted order (no ``np.stack`` copy); the
+kernel copies each sample's into rows (a scalar loop: the block is scenario-major).
 
 Anything else (another controller, a trace, a load torque, an initial state) runs on the
-generic kernel; :func:`reason` says why a run does not take this path. Compiled on first use
-with ``cache=True`` (its own file, so editing it does not invalidate the generic kernel's cache).
+generic kernel; :func:`reason` says why a run does not take this path, :func:`disabled` forces
+the generic kernel (tests, benchmarks; a process-wide switch). Compiled on first use with
+``cache=True``, in its own file, so editing it does not invalidate the generic kernel's cache.
 """
 
 from __future__ import annotations
