@@ -139,8 +139,8 @@ _R_X = 0          # plant state x0..x3
 _R_HAT = 4        # the estimator's x̂ (2)
 _R_RF = 6         # filtered reference
 _R_STUCK = 7      # friction stuck flag (0/1)
-_R_TRIP = 8       # drive tripped (0/1)
-_R_FAULT = 9      # fault sample (float: exact below 2⁵³), −1 if none
+#                   row 8 unused
+_R_FAULT = 9      # fault sample (float: exact below 2⁵³), −1 if none: the drive has tripped iff ≥ 0
 _R_ACC = 10       # the metric accumulators _A_E2.._A_PEAK_Y (11)
 _R_P = 21         # the predictor's sums (2)
 _R_YM = 23        # measured outputs (2)
@@ -224,7 +224,11 @@ def _build():
                     x3 = st[_at(b, _R_X + 3, q)]
                     s0 = co[0, 0] * x0 + co[0, 1] * x1 + co[0, 2] * x2 + co[0, 3] * x3
                     s1 = co[1, 0] * x0 + co[1, 1] * x1 + co[1, 2] * x2 + co[1, 3] * x3
-                    st[_at(b, _R_YL, q)] = s0 if yl_first else s1
+                    yl = s0 if yl_first else s1
+                    st[_at(b, _R_YL, q)] = yl
+                    a_y = abs(yl)
+                    pk = st[_at(b, _R_ACC + _A_PEAK_Y, q)]
+                    st[_at(b, _R_ACC + _A_PEAK_Y, q)] = a_y if ((a_y > pk) | (a_y != a_y)) & (pk == pk) else pk
                     fa = st[_at(b, _R_ACC + _A_FINITE, q)]
                     fa = fa if (s0 - s0) == 0.0 else 0.0
                     fa = fa if (s1 - s1) == 0.0 else 0.0
@@ -318,6 +322,22 @@ def _build():
                     else:
                         wi = 0
                 has_per = 1 if per > 0 else 0
+                # the stability check's deviation y(t) − y(t − P) in its windows, and the ring of the last P outputs
+                if has_per:
+                    if in_dev:
+                        for q in range(w):
+                            j = j0 + np.uint64(q)
+                            yl = st[_at(b, _R_YL, q)]
+                            d_ = yl - yring[ypos, j]
+                            dev[wi, j] += d_ * d_
+                            yring[ypos, j] = yl
+                    else:
+                        for q in range(w):
+                            yring[ypos, j0 + np.uint64(q)] = st[_at(b, _R_YL, q)]
+                elif in_dev:
+                    for q in range(w):
+                        yl = st[_at(b, _R_YL, q)]
+                        dev[wi, j0 + np.uint64(q)] += yl * yl
                 # --- the controller's command, the drive, the plant, friction, the metrics: one loop ---
                 for q in range(w):
                     j = j0 + np.uint64(q)
@@ -345,12 +365,11 @@ def _build():
                     st[_at(b, _R_TAU, q)] = t
                     u = t / cgain
                     # the drive trips on a non-finite command
-                    tr = st[_at(b, _R_TRIP, q)]
-                    bad = (tr == 0.0) & ((u - u) != 0.0)
-                    st[_at(b, _R_FAULT, q)] = k if bad else st[_at(b, _R_FAULT, q)]
-                    tr = 1.0 if bad else tr
-                    st[_at(b, _R_TRIP, q)] = tr
-                    u = 0.0 if tr != 0.0 else u
+                    f_old = st[_at(b, _R_FAULT, q)]
+                    bad = (f_old < 0.0) & ((u - u) != 0.0)
+                    f_new = k if bad else f_old
+                    st[_at(b, _R_FAULT, q)] = f_new
+                    u = 0.0 if f_new >= 0.0 else u
                     st[_at(b, _R_U, q)] = u
                     # the drive: delay, saturation
                     gi = gain[j]
@@ -395,22 +414,13 @@ def _build():
                     st[_at(b, _R_X + 1, q)] = f1
                     st[_at(b, _R_X + 2, q)] = f2
                     st[_at(b, _R_X + 3, q)] = f3
-                    # the metrics (tracking_metrics, loop_stable): selects on the sample's windows
-                    yl = st[_at(b, _R_YL, q)]
+                    # the metrics (tracking_metrics, loop_stable)
                     fa = st[_at(b, _R_ACC + _A_FINITE, q)]
                     st[_at(b, _R_ACC + _A_FINITE, q)] = fa if (tau_out - tau_out) == 0.0 else 0.0
                     a_t = abs(tau_out)
                     pk = st[_at(b, _R_ACC + _A_PEAK_TAU, q)]
                     st[_at(b, _R_ACC + _A_PEAK_TAU, q)] = a_t if ((a_t > pk) | (a_t != a_t)) & (pk == pk) else pk
-                    a_y = abs(yl)
-                    pk = st[_at(b, _R_ACC + _A_PEAK_Y, q)]
-                    st[_at(b, _R_ACC + _A_PEAK_Y, q)] = a_y if ((a_y > pk) | (a_y != a_y)) & (pk == pk) else pk
                     st[_at(b, _R_SAT, q)] = satf
-                    yo = yring[ypos, j]
-                    d_ = (yl - yo) if has_per else yl
-                    v = dev[wi, j]
-                    dev[wi, j] = (v + d_ * d_) if in_dev else v
-                    yring[ypos, j] = yl if has_per else yo
                 # the windows' sums in loops of their own, run only in their windows (the second half, the last window_s)
                 if in_half:
                     for q in range(w):
