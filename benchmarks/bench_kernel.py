@@ -255,10 +255,11 @@ branch per scenario (min/max and the plant's options as selects), which LLVM com
 (ymm, 4 doubles) instructions: multiplies, adds, divisions, compares and blends (see the compilation
 paragraph). Why not at the flop bound: that bound counts a fused multiply-add as two flops at one core's
 AVX-512 matmul rate, and the kernel may not fuse (no fastmath: its numbers must be the generic kernel's, which
-are the numpy path's to rounding), LLVM picks 256-bit vectors on this CPU, each scenario-step has three
-divisions (command, friction, with the sensors two more for the quantisation) that pipeline far slower
-than multiplies, and the step's state, parameters (the 4×4 Φ and four input columns per scenario) and rings
-pass through the L1 cache every sample: about 140 loads and stores per scenario-step against 125 flops.
+are the numpy path's to rounding), LLVM picks 256-bit vectors on this CPU, each scenario-step has two
+divisions (the command, the friction; the torque rate's a third in its window, the quantisation two more
+with the sensors) that pipeline far slower than multiplies, and the step's state, parameters (the 4×4 Φ and
+four input columns per scenario) and rings pass through the L1 cache every sample: over a hundred loads and
+stores per scenario-step against 125 flops.
 """)
     # 3. end to end: the sweep process
     with tempfile.TemporaryDirectory() as tmp:
