@@ -91,6 +91,23 @@ class _SelfTuningSettings:
         # parameters), on the re-identified model and delay
         return lqg_kf(self.p, dt_s=self.dt_s, reduced=red)
 
+    def _retune_model(self, i: int, est: Sopdt | None, excited: bool) -> ReducedParams | None:
+        """The model scenario ``i`` is to be redesigned on now, or None (counts the confirmations)."""
+        # a negative delay is as unphysical as a negative gain (the SOPDT's fractional delay
+        # can come out below zero when the true one is short): not a model to design on
+        if est is None or not excited or not (est.a0 > 0 and est.a1 > 0 and est.b0 > 0 and est.delay_s >= 0):
+            self.pending[i] = 0
+            return None
+        cur = self.models[i].sopdt()
+        moved = max(abs(est.a0 / cur.a0 - 1), abs(est.b0 / cur.b0 - 1)) > self.hysteresis
+        self.pending[i] = self.pending[i] + 1 if moved else 0
+        if self.pending[i] < self.confirm:
+            return None
+        j = self.p.torque_per_amp_nm * self.p.output_gain_m_per_rad / est.b0
+        return ReducedParams(inertia_kgm2=j, damping_nms_per_rad=est.a1 * j, stiffness_nm_per_rad=est.a0 * j,
+                             output_gain_m_per_rad=self.p.output_gain_m_per_rad,
+                             torque_per_amp_nm=self.p.torque_per_amp_nm, delay_s=est.delay_s)
+
     def history(self) -> np.ndarray:
         return np.array(self.theta_history)
 
@@ -145,20 +162,9 @@ class SelfTuningLqgPerScenario(_SelfTuningSettings):
 
     def _maybe_retune(self, i: int) -> None:
         est, excited = self.read(self.ests[i])
-        # a negative delay is as unphysical as a negative gain (the SOPDT's fractional delay
-        # can come out below zero when the true one is short): not a model to design on
-        if est is None or not excited or not (est.a0 > 0 and est.a1 > 0 and est.b0 > 0 and est.delay_s >= 0):
-            self.pending[i] = 0
+        red = self._retune_model(i, est, excited)
+        if red is None:
             return
-        cur = self.models[i].sopdt()
-        moved = max(abs(est.a0 / cur.a0 - 1), abs(est.b0 / cur.b0 - 1)) > self.hysteresis
-        self.pending[i] = self.pending[i] + 1 if moved else 0
-        if self.pending[i] < self.confirm:
-            return
-        j = self.p.torque_per_amp_nm * self.p.output_gain_m_per_rad / est.b0
-        red = ReducedParams(inertia_kgm2=j, damping_nms_per_rad=est.a1 * j, stiffness_nm_per_rad=est.a0 * j,
-                            output_gain_m_per_rad=self.p.output_gain_m_per_rad,
-                            torque_per_amp_nm=self.p.torque_per_amp_nm, delay_s=est.delay_s)
         new = self._controller(red)
         new.reset(1)
         old = self.ctrls[i]
@@ -246,19 +252,10 @@ class SelfTuningLqg(_SelfTuningSettings):
                 self._maybe_retune(i, *self.read(self.ests[i]))
 
     def _maybe_retune(self, i: int, est: Sopdt | None, excited: bool) -> None:
-        # SelfTuningLqgPerScenario._maybe_retune's decision; the new design replaces scenario i's slice
-        if est is None or not excited or not (est.a0 > 0 and est.a1 > 0 and est.b0 > 0 and est.delay_s >= 0):
-            self.pending[i] = 0
+        # the per-scenario class's decision; the new design replaces scenario i's slice
+        red = self._retune_model(i, est, excited)
+        if red is None:
             return
-        cur = self.models[i].sopdt()
-        moved = max(abs(est.a0 / cur.a0 - 1), abs(est.b0 / cur.b0 - 1)) > self.hysteresis
-        self.pending[i] = self.pending[i] + 1 if moved else 0
-        if self.pending[i] < self.confirm:
-            return
-        j = self.p.torque_per_amp_nm * self.p.output_gain_m_per_rad / est.b0
-        red = ReducedParams(inertia_kgm2=j, damping_nms_per_rad=est.a1 * j, stiffness_nm_per_rad=est.a0 * j,
-                            output_gain_m_per_rad=self.p.output_gain_m_per_rad,
-                            torque_per_amp_nm=self.p.torque_per_amp_nm, delay_s=est.delay_s)
         # bumpless: the state estimate, the filtered reference and the torques in flight carry over
         self.ctrl.replace(i, kalman_design(self.p, dt_s=self.dt_s, reduced=red))
         self.models[i] = red
