@@ -13,6 +13,11 @@ so the checkout is never touched. Prints the kill rate and the surviving mutants
 After adding tests, ``--survivors DIR`` re-tests only the survivors of an earlier ``--keep DIR`` run
 against the current tests (copied in afresh): mutants killed before stay killed, so this gives the
 new kill rate in a fraction of the time.
+
+``--sample N`` runs a seeded random sample of N of the module's mutants
+(``numpy.random.default_rng(SEED).choice(sorted(names), N, replace=False)``, ``--seed``, default 16)
+for modules with too many mutants to run whole on shared cores; ``--survivors`` then re-tests
+the sample's survivors only.
 """
 
 from __future__ import annotations
@@ -43,6 +48,10 @@ TESTS = {
     "workbench/online/iv.py": ["tests/online/test_iv.py", "tests/online/test_iv_properties.py"],
     "workbench/ident/sopdt.py": ["tests/ident/test_sopdt.py", "tests/ident/test_sopdt_properties.py"],
     "workbench/ident/arx.py": ["tests/ident/test_arx.py", "tests/ident/test_arx_properties.py"],
+    "workbench/online/monitor.py": ["tests/online/test_monitor.py", "tests/online/test_monitor_properties.py"],
+    "workbench/online/track.py": ["tests/online/test_track.py", "tests/online/test_track_properties.py"],
+    "workbench/online/physical.py": ["tests/online/test_physical.py", "tests/online/test_physical_iv.py",
+                                     "tests/online/test_physical_properties.py"],
 }
 
 #: Tests left out of the mutation runs for their time (seconds each); ``-k`` expressions.
@@ -50,6 +59,8 @@ SLOW = {
     "workbench/online/rls.py": "not long_poorly_excited",
     "workbench/online/iv.py": "not cli_tracks and not candidate_walks",
     "workbench/ident/sopdt.py": "not (cover_the_truth and 11)",
+    "workbench/online/track.py": "not issue_columns_and_rows and not progress_bar",
+    "workbench/online/physical.py": "not simulated_emps_like_axis and not over_seeds",
 }
 
 
@@ -83,6 +94,8 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("-k", dest="select", help="pytest -k expression (default: SLOW's entry for the module)")
     ap.add_argument("--keep", type=Path, help="scratch directory to use and keep (default: a temporary one)")
     ap.add_argument("--survivors", type=Path, help="re-test the survivors of an earlier --keep run in this directory")
+    ap.add_argument("--sample", type=int, help="run a seeded random sample of this many mutants only")
+    ap.add_argument("--seed", type=int, default=16, help="seed of --sample (default 16)")
     a = ap.parse_args(argv)
     root = Path(subprocess.run(["git", "rev-parse", "--show-toplevel"], check=True, capture_output=True,
                                text=True).stdout.strip())
@@ -110,7 +123,16 @@ def main(argv: list[str] | None = None) -> int:
         work.mkdir(parents=True, exist_ok=True)
         _copy_tree(root, work)
         _narrow_config(work / "pyproject.toml", a.module, tests, a.select or SLOW.get(a.module))
-        subprocess.run(["mutmut", "run", "--max-children", str(a.max_children)], cwd=work, check=False,
+        names = []
+        if a.sample:  # generate the mutants (a filter matching none stops mutmut after that), then sample them
+            subprocess.run(["mutmut", "run", "--max-children", str(a.max_children), "no.mutant.matches.this"],
+                           cwd=work, check=False, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+            meta = json.loads((work / "mutants" / f"{a.module}.meta").read_text())
+            import numpy as np  # the sample as docs/mutation.md states it
+            keys = sorted(meta["exit_code_by_key"])
+            names = list(np.random.default_rng(a.seed).choice(keys, min(a.sample, len(keys)), replace=False))
+            print(f"{a.module}: a sample of {len(names)} of {len(keys)} mutants (seed {a.seed})")
+        subprocess.run(["mutmut", "run", "--max-children", str(a.max_children), *names], cwd=work, check=False,
                        stdout=subprocess.DEVNULL)
     subprocess.run(["mutmut", "export-cicd-stats"], cwd=work, check=True, stdout=subprocess.DEVNULL)
     stats = json.loads((work / "mutants" / "mutmut-cicd-stats.json").read_text())

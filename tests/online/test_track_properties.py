@@ -1,0 +1,288 @@
+"""The CUSUM recursion, run_online's bookkeeping and the small helpers of track, by hand (issue 16).
+
+Reference for the detector: Page's CUSUM on block log mean squares (Basseville & Nikiforov 1993,
+sec. 2.2; module docstring of workbench/online/track.py): per block of B samples,
+z = ln(mean e²) − ln σ0² − ½ ln κ, g = max(0, g + z), alarm at g > h with onset the end of the
+last block at g = 0. The errors below are block-constant (|e| = c over a block, so mean e² = c²),
+which makes every g a sum of logarithms written out in the test.
+"""
+
+import math
+
+import numpy as np
+import pytest
+
+from workbench.data import make_record
+from workbench.errors import FitError
+from workbench.online.track import CusumDetector, _delay_window, _physical_delay, _prefilter_band, convergence_time, run_online
+
+DT = 1e-3
+
+
+def feed_blocks(det, levels, block):
+    """Feed blocks of constant |e| = level (NaN: a block of missing errors); the alarms' (block index, onset)."""
+    alarms = []
+    for j, c in enumerate(levels):
+        for i in range(block):
+            out = det.update(c if i % 2 else -c)  # the sign is irrelevant: e² is tested
+            if out is not None:
+                alarms.append((j, out))
+    return alarms
+
+
+def test_statistic_is_the_sum_of_log_ratios_minus_the_drift():
+    # κ = e² (drift 1), reference from the first block (ln σ0² = 0), no warm-up: a block at e = e^1.5 adds
+    # ln(e³) − 0 − 1 = 2 to g: g = 2, 4, 6 > h = 5 at the third such block; the onset is the end of
+    # the last block with g = 0 (block 4, t = 5 blocks)
+    block = 10
+    det = CusumDetector(dt_s=DT, block_s=block * DT, variance_ratio=math.e**2, threshold=5.0, warmup_s=0.0,
+                        reference_s=1.0)
+    g = []
+    levels = [1.0] * 5 + [math.exp(1.5)] * 3
+    alarms = []
+    for j, c in enumerate(levels):
+        a = feed_blocks(det, [c], block)
+        alarms += [(j, o) for _, o in a]
+        g.append(det.statistic)
+    assert g[:5] == [0.0] * 5
+    assert g[5:7] == [pytest.approx(2.0), pytest.approx(4.0)]
+    assert alarms == [(7, pytest.approx(5 * block * DT))]
+    assert det.change_times_s == [pytest.approx(5 * block * DT)]
+    assert det.statistic == 0.0  # reset at the alarm
+
+
+def test_a_rise_below_the_drift_never_alarms():
+    # ln(mean e²/σ0²) = 2 ln 2 < ½ ln κ = ½ ln 30: z < 0 every block
+    det = CusumDetector(dt_s=DT, block_s=0.01, warmup_s=0.0, reference_s=1e9)
+    assert feed_blocks(det, [1.0] + [2.0] * 500, 10) == []
+    assert det.statistic == 0.0
+
+
+def test_the_reference_follows_quiet_blocks_at_its_gain():
+    # reference_s = block_s: gain 1, the reference is the last quiet block's level. After blocks at
+    # e = 1 then 10 (a rise of ln 100 − drift 1 = 3.6 per block, h = 100 not reached) the statistic is
+    # measured against ln 1; the same run with blocks at e = 0.1 first (quiet: the reference follows
+    # down to ln 0.01) gives 2·ln 100 more in the first rising block
+    block = 10
+    kw = dict(dt_s=DT, block_s=block * DT, variance_ratio=math.e**2, threshold=100.0, warmup_s=0.0,
+              reference_s=block * DT)
+    a = CusumDetector(**kw)
+    feed_blocks(a, [1.0, 1.0, 10.0], block)
+    assert a.statistic == pytest.approx(math.log(100.0) - 1.0)
+    b = CusumDetector(**kw)
+    feed_blocks(b, [1.0, 0.1, 10.0], block)
+    assert b.statistic == pytest.approx(math.log(100.0) - math.log(0.01) - 1.0)
+    # gain ½ (reference_s = 2 blocks): the reference goes half way, ln σ0² = ½ ln 0.01
+    c = CusumDetector(**dict(kw, reference_s=2 * block * DT))
+    feed_blocks(c, [1.0, 0.1, 10.0], block)
+    assert c.statistic == pytest.approx(math.log(100.0) - 0.5 * math.log(0.01) - 1.0)
+
+
+def test_no_test_during_warm_up_and_hold_off():
+    # warm-up 0.1 s = 10 blocks of 10 ms from the first block: a rise inside it is learned, not tested;
+    # after an alarm the hold-off (0.05 s) also raises none, and the level is re-learned at gain
+    # min(1, 3·block/holdoff) = 0.6
+    block = 10
+    det = CusumDetector(dt_s=DT, block_s=block * DT, variance_ratio=math.e**2, threshold=5.0, warmup_s=0.1,
+                        holdoff_s=0.05, reference_s=1e9)
+    assert feed_blocks(det, [1.0] * 5 + [1e3] * 5, block) == []  # all inside the warm-up
+    assert det.statistic == 0.0
+    det2 = CusumDetector(dt_s=DT, block_s=block * DT, variance_ratio=math.e**2, threshold=5.0, warmup_s=0.0,
+                         holdoff_s=0.05, reference_s=1e9)
+    alarms = feed_blocks(det2, [1.0, 1e3, 1e6, 1e6, 1e6, 1e6, 1e6, 1e9], block)
+    # ln(1e6) − 1 = 12.8 > 5 at block 1 (onset t = 0.01, the end of block 0); the hold-off (t < 0.02 + 0.05)
+    # covers blocks 2-5; the reference is then the alarm block's level, which stays, so g stays 0 until
+    # the jump to 1e9 at block 7 (onset the end of block 6, t = 0.07)
+    assert [j for j, _ in alarms] == [1, 7]
+    assert alarms[0][1] == pytest.approx(0.01) and alarms[1][1] == pytest.approx(0.07)
+
+
+def test_relearning_gain_after_an_alarm():
+    # the alarm at block 1 (level 1 → e^3: 6 − 1 > h = 2) resets the reference to that block's ln e^6 = 6;
+    # through the hold-off (0.095 s from t = 0.02: blocks 2-10) it moves toward each block's level at
+    # gain min(1, 3·block/holdoff) = 0.3158: blocks at e^4 (ln mean e² = 8) take it to
+    # 8 − 2·(1 − 0.3158)^9; the first tested block, at e^4.8, adds 9.6 − ref − 1 (> 0, < h)
+    block, holdoff = 10, 0.095
+    det = CusumDetector(dt_s=DT, block_s=block * DT, variance_ratio=math.e**2, threshold=2.0, warmup_s=0.0,
+                        holdoff_s=holdoff, reference_s=1e9)
+    feed_blocks(det, [1.0, math.exp(3.0)], block)
+    assert det.change_times_s == [pytest.approx(0.01)]
+    feed_blocks(det, [math.exp(4.0)] * 9, block)
+    assert det.statistic == 0.0
+    ref = 8.0 - 2.0 * (1 - 3 * block * DT / holdoff) ** 9
+    feed_blocks(det, [math.exp(4.8)], block)
+    assert det.statistic == pytest.approx(9.6 - ref - 1.0, rel=1e-9)
+    assert 0 < det.statistic < 2.0
+
+
+def test_missing_errors_are_left_out_of_the_block_mean():
+    # a block with half its errors NaN: the mean square is over the finite ones only
+    block = 10
+    kw = dict(dt_s=DT, block_s=block * DT, variance_ratio=math.e**2, threshold=100.0, warmup_s=0.0, reference_s=1e9)
+    det = CusumDetector(**kw)
+    feed_blocks(det, [1.0], block)
+    for i in range(block):
+        det.update(math.nan if i < 5 else 10.0)
+    assert det.statistic == pytest.approx(math.log(100.0) - 1.0)
+    # a block of NaN only: no decision, no change
+    feed_blocks(det, [math.nan], block)
+    assert det.statistic == pytest.approx(math.log(100.0) - 1.0)
+
+
+def test_block_length_is_rounded_to_whole_samples():
+    det = CusumDetector(dt_s=DT, block_s=0.0204)
+    assert det.block == 20 and det.block_s == pytest.approx(0.020)
+    assert CusumDetector(dt_s=DT, block_s=1e-4).block == 1
+
+
+class Scripted:
+    """An estimator returning scripted errors and frozen flags; counts restarts."""
+
+    def __init__(self, errors, frozen):
+        self.errors, self.frozen_at = list(errors), list(frozen)
+        self.k, self.restarts, self.frozen = 0, 0, True
+        self.seen = []
+
+    def update(self, u, y):
+        self.seen.append((u, y))
+        e = self.errors[self.k]
+        self.frozen = self.frozen_at[self.k]
+        self.k += 1
+        return e
+
+    def estimate(self):
+        k = self.k
+
+        class Est:
+            n_updates = k
+            excited = k % 2 == 0
+            excitation_level = 0.1 * k
+
+            def values(self):
+                return {"a": float(k), "b": -float(k)}
+
+        return Est()
+
+    def restart(self):
+        self.restarts += 1
+
+
+def test_run_online_rows_errors_and_counts():
+    # 23 samples, every 5: rows after samples 4, 9, 14, 19 and the last, 22; the rms over each row's samples
+    n = 23
+    errors = np.arange(1.0, n + 1)
+    errors[7] = math.nan
+    frozen = [k % 3 == 0 for k in range(n)]
+    est = Scripted(errors, frozen)
+    u, y = np.arange(n) * 0.5, -np.arange(n) * 1.0
+    tr = run_online(est, u, y, dt_s=0.01, t0_s=2.0, every=5)
+    assert est.seen == list(zip(u.tolist(), y.tolist()))
+    ends = [4, 9, 14, 19, 22]
+    np.testing.assert_allclose(tr.estimates["time"], 2.0 + 0.01 * np.array(ends))
+    np.testing.assert_allclose(tr.estimates["a"], np.array(ends) + 1.0)  # estimate() after sample k: k + 1 updates
+    starts = [0, 5, 10, 15, 20]
+    rms = [math.sqrt(np.nanmean(errors[s:e + 1] ** 2)) for s, e in zip(starts, ends)]
+    np.testing.assert_allclose(tr.diagnostics["prediction_error_rms"], rms, rtol=1e-12)
+    assert tr.diagnostics["frozen"].tolist() == [frozen[e] for e in ends]
+    assert tr.diagnostics["excited"].tolist() == [(e + 1) % 2 == 0 for e in ends]
+    np.testing.assert_allclose(tr.diagnostics["excitation_level"], 0.1 * (np.array(ends) + 1))
+    # updated: a finite error from an unfrozen step
+    updated = sum(1 for k in range(n) if errors[k] == errors[k] and not frozen[k])
+    assert tr.excited_fraction == pytest.approx(updated / n)
+    assert tr.final == {"a": 23.0, "b": -23.0}
+    assert tr.model == "custom" and tr.every == 5 and tr.dt_s == 0.01
+    assert tr.keys == ("a", "b")
+
+
+def test_run_online_keys_and_mapping():
+    n = 10
+    est = Scripted(np.ones(n), [False] * n)
+    calls = []
+
+    def mapping(e):
+        calls.append(e.n_updates)
+        if e.n_updates < 6:
+            raise ValueError("not physical yet")
+        return {"m": 2.0 * e.n_updates}
+
+    tr = run_online(est, np.zeros(n), np.zeros(n), dt_s=1e-3, every=2, keys=("b",), mapping=mapping)
+    assert list(tr.estimates.columns) == ["time", "b", "m"]
+    assert np.isnan(tr.estimates["m"].iloc[:2]).all()  # rows before the first successful mapping
+    np.testing.assert_allclose(tr.estimates["m"].iloc[2:], [12.0, 16.0, 20.0])
+    assert calls == [2, 4, 6, 8, 10]
+
+
+def test_run_online_feeds_the_detector_and_restarts_at_an_alarm():
+    # errors at 1 then 1e3 from sample 200; the detector (block 10, no warm-up) alarms once; with
+    # restart_on_change the estimator is restarted once, without it never; frozen samples are fed as NaN
+    n = 400
+    errors = np.where(np.arange(n) < 200, 1.0, 1e3)
+    for restart, count in ((True, 1), (False, 0)):
+        est = Scripted(errors, [False] * n)
+        det = CusumDetector(dt_s=DT, block_s=0.01, warmup_s=0.0, holdoff_s=10.0)
+        tr = run_online(est, np.zeros(n), np.zeros(n), dt_s=DT, t0_s=5.0, detector=det, restart_on_change=restart)
+        assert est.restarts == count
+        assert tr.change_times_s == (pytest.approx(5.0 + 0.2),)
+    # all frozen: the detector sees only NaN, so no alarm
+    est = Scripted(errors, [True] * n)
+    tr = run_online(est, np.zeros(n), np.zeros(n), dt_s=DT, detector=CusumDetector(dt_s=DT, block_s=0.01, warmup_s=0.0))
+    assert tr.change_times_s == () and est.restarts == 0 and tr.excited_fraction == 0.0
+
+
+def test_run_online_rejects_bad_input():
+    est = Scripted([1.0], [False])
+    with pytest.raises(ValueError, match="same, non-zero length"):
+        run_online(est, np.zeros(3), np.zeros(2), dt_s=DT)
+    with pytest.raises(ValueError, match="same, non-zero length"):
+        run_online(est, np.zeros(0), np.zeros(0), dt_s=DT)
+    for every in (0, True, 2.0):
+        with pytest.raises(ValueError, match="every"):
+            run_online(est, np.zeros(3), np.zeros(3), dt_s=DT, every=every)
+
+
+def test_convergence_time_counts_only_after_and_nan_as_outside():
+    t = np.arange(8) * 0.5
+    x = np.array([9.0, 1.0, 1.0, math.nan, 1.0, 1.0, 1.0, 1.0])
+    # after 0.5 s: the NaN at t = 1.5 is outside, so inside for good from t = 2.0
+    assert convergence_time(t, x, after_s=0.5, target=1.0, tolerance=0.0) == pytest.approx(1.5)
+    # a band edge counts as inside: |x − target| <= tolerance
+    assert convergence_time(t, np.r_[9.0, np.full(7, 1.5)], after_s=0.0, target=1.0, tolerance=0.5) == 0.5
+    assert math.isnan(convergence_time(t, x, after_s=10.0, target=1.0, tolerance=1.0))
+
+
+def record(fs_hz, band_hz=None, n=64):
+    t = np.arange(n) / fs_hz
+    return make_record(t, {"u": np.sin(t), "y": np.cos(t)}, band_hz=band_hz)
+
+
+@pytest.mark.parametrize("fs, band, expected", [
+    (1000.0, None, (1.0, 60.0)),
+    (1000.0, (2.0, 40.0), (1.0, 80.0)),  # hi = 2·40
+    (1000.0, (0.5, 300.0), (0.25, 400.0)),  # lo = 0.5·0.5, hi capped at 0.8·Nyquist
+    (1000.0, (0.0, 10.0), (1.0, 60.0)),  # a band from 0 leaves lo at 1 Hz
+    (100.0, None, (1.0, 40.0)),
+    (20.0, None, (0.8, 8.0)),  # lo at most a tenth of hi
+])
+def test_prefilter_band(fs, band, expected):
+    assert _prefilter_band(record(fs, band)) == pytest.approx(expected)
+
+
+def test_delay_window_is_the_start_of_the_record_and_at_least_32_samples():
+    rec = record(1000.0, (1.0, 30.0), n=200)
+    u = np.arange(200.0)
+    w = _delay_window(rec, u, 0.1)
+    assert w.n_samples == 100 and np.array_equal(w.u, u[:100]) and np.array_equal(w.y, rec.y[:100])
+    assert w.band_hz == rec.band_hz
+    assert _delay_window(rec, u, 0.001).n_samples == 32
+    assert _delay_window(rec, u, 5.0).n_samples == 200
+
+
+def test_physical_delay_given_and_sidecar():
+    rec = record(1000.0, n=64)
+    assert _physical_delay(rec, rec.u, input_delay_s=0.004, stiffness=True, window_s=2.0) == (0.004, "given", None, ())
+    side = make_record(rec.t, {"u": rec.u, "y": rec.y}, meta={"delay_s": 0})
+    assert _physical_delay(side, side.u, input_delay_s=None, stiffness=True, window_s=2.0) == (0.0, "sidecar", None, ())
+    for bad in (-1e-3, True, [0.007]):
+        with pytest.raises(FitError, match="meta.delay_s"):
+            _physical_delay(make_record(rec.t, {"u": rec.u, "y": rec.y}, meta={"delay_s": bad}), rec.u,
+                            input_delay_s=None, stiffness=True, window_s=2.0)
