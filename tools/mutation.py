@@ -140,7 +140,7 @@ def main(argv: list[str] | None = None) -> int:
     checked = stats["killed"] + stats["survived"] + stats["no_tests"]  # a mutant no test runs is not killed
     print(f"{a.module}: {stats['killed']}/{checked} killed ({100 * stats['killed'] / max(checked, 1):.0f} %); "
           f"{json.dumps({k: v for k, v in stats.items() if k not in ('killed', 'survived')})}")
-    print(survivors, end="")
+    print("".join(ln for ln in survivors.splitlines(keepends=True) if not ln.rstrip().endswith(": not checked")), end="")
     print(f"scratch copy: {work}" if a.keep else "", end="\n" if a.keep else "")
     if not a.keep:
         shutil.rmtree(work, ignore_errors=True)

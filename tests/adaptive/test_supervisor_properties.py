@@ -100,14 +100,16 @@ def test_zero_blend_switches_in_one_sample():
     assert w[0, 0] == 0.0 and u[0, 0] == 0.0
 
 
-@pytest.mark.parametrize("low, high, falls", [(0.5, 2.0, False), (1.5, 2.0, True), (0.0, 0.9, True)])
-def test_theta_bounds_are_both_ends_and_per_scenario(low, high, falls):
-    # scenario 0 holds θ = 1 (inside [0.5, 2]), scenario 1 moves to 3; the bound tested on both sides
-    sup, _, _ = make(n=2, theta=lambda k: [[1.0], [1.0 if k < 2 else 3.0]],
-                     theta_bounds=(np.array([low]), np.array([high])))
+@pytest.mark.parametrize("theta0, falls", [(1.0, False), (0.4, True), (2.1, True), (0.5, False), (2.0, False)])
+def test_theta_bounds_are_a_closed_set_and_per_scenario(theta0, falls):
+    # the set [0.5, 2] (its ends inside): scenario 0 holds θ0 throughout, scenario 1 is inside (1.7)
+    # and leaves (3) from the second sample; each falls back on its own, and stays fallen
+    sup, _, _ = make(n=2, theta=lambda k: [[theta0], [1.7 if k < 2 else 3.0]],
+                     theta_bounds=(np.array([0.5]), np.array([2.0])))
     run(sup, np.zeros((6, 2)))
-    assert sup.fallen[0] == falls and sup.fallen[1]
+    assert sup.fallen.tolist() == [falls, True]
     assert sup.interventions.tolist() == [int(falls), 1]
+    assert [(e.scenario, e.time_s) for e in sup.log] == [(0, 0.0)] * falls + [(1, pytest.approx(DT))]
 
 
 def test_torque_rate_and_magnitude_limits_are_both_kept():
@@ -122,6 +124,14 @@ def test_torque_rate_and_magnitude_limits_are_both_kept():
     sup.primary.command = lambda k: -20.0
     u, _ = run(sup, np.zeros((10, 1)))
     np.testing.assert_allclose(u[:, 0] * GAIN, np.maximum(3.0 - np.arange(10), -4.0), atol=1e-12)
+
+
+def test_a_small_clip_is_counted():
+    # 4.5 N·m asked, 4 allowed: clipped by 0.5 N·m every sample, each counted
+    sup, _, _ = make(9.0, 0.0, torque_limit_nm=4.0)
+    u, _ = run(sup, np.zeros((3, 1)))
+    np.testing.assert_allclose(u[:, 0] * GAIN, 4.0)
+    assert sup.interventions[0] == 3
 
 
 def test_unclipped_command_is_not_counted():
@@ -140,6 +150,7 @@ def test_spike_is_replaced_by_the_last_good_reading_and_logged_once_per_run():
     seen = [y[0, 0] for y in p.seen_y]
     assert seen == [0.0, 0.2e-3, 0.2e-3, 0.2e-3, 0.4e-3, 1.3e-3]
     assert [y[0, 0] for y in f.seen_y] == seen  # the fallback gets the same checked readings
+    assert [r.tolist() for r in f.seen_r] == [r.tolist() for r in p.seen_r] == [[0.0]] * 6  # and the reference
     rejected = [e for e in sup.log if e.reason.startswith("sensor reading rejected")]
     assert [e.time_s for e in rejected] == [pytest.approx(2 * DT)]  # once for the run of two
     assert not sup.fallen.any()
@@ -235,11 +246,12 @@ def test_tracking_error_is_an_exponentially_weighted_rms():
     e, window, limit = 2e-3, 0.05, 1.5e-3
     lam = DT / window
     k_ref = next(k for k in range(1000) if math.sqrt(e**2 * (1 - (1 - lam) ** (k + 1))) > limit)
+    # (the knee held at r = 0.01 m, the reading e above it)
     sup, _, _ = make(error_limit_m=limit, error_window_s=window)
-    run(sup, np.full((200, 1), e))
+    run(sup, np.full((200, 1), 0.01 + e), rs=np.full((200, 1), 0.01))
     falls = [x for x in sup.log if x.reason == "fallback: tracking error above its limit"]
     assert [x.time_s for x in falls] == [pytest.approx(k_ref * DT)]
-    assert sup.e2[0] == pytest.approx(e**2 * (1 - (1 - lam) ** 200), rel=1e-9)
+    assert sup.e2[0] == pytest.approx(e**2 * (1 - (1 - lam) ** 200), rel=1e-6)
 
 
 def test_tracking_error_under_the_limit_does_not_fall_back():

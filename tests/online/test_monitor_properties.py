@@ -239,3 +239,53 @@ def test_information_monitor_threshold_is_inclusive():
                            threshold=0.25, check_every=10, window_samples=100.0)
     assert m.assess(np.array([[0.25]]), 1.0, spans=True) == pytest.approx(0.25)  # √0.25 / 2
     assert m.excited
+
+
+def test_noise_floor_gain_is_at_most_one():
+    # g = check_every/(factor·window) capped at 1: a rise is then followed at once, never overshot
+    phi, y = data(k=400)
+    m = ExcitationMonitor(3, window_samples=100.0, check_every=5000, noise_window_factor=1.0, combinations=np.eye(3))
+    info = WindowedInformation(1, 3, window_samples=100.0)
+    for i in range(400):
+        info.update(phi[i], y[i])
+    r1, wt = info.matrix[0].copy(), info.weight
+    m.assess(r1, wt)
+    r2 = r1.copy()
+    r2[3, 3] *= 20.0
+    m.assess(r2, wt)
+    theta = np.linalg.solve(r1[:3, :3], r1[:3, 3])
+    assert m.noise_variance == pytest.approx((r2[3, 3] - r2[:3, 3] @ theta) / (wt - 3), rel=1e-9)
+
+
+def test_options_accepted_at_their_limits():
+    m = ExcitationMonitor(1, window_samples=2.5, noise_window_factor=1.0, check_every=1)  # n = 1, window > n + 1
+    rng = np.random.default_rng(6)
+    x = rng.standard_normal(50)
+    for i in range(50):
+        m.update([x[i]], 3.0 * x[i] + 0.01 * rng.standard_normal())
+    assert math.isfinite(m.level)
+    ExcitationMonitor(np.int64(2), window_samples=10.0)
+
+
+@pytest.mark.parametrize("kw, match", [
+    (dict(n_params=True), "n_params"), (dict(n_params=0), "n_params"), (dict(n_params=2.0), "n_params"),
+    (dict(window_samples=math.inf), "window_samples"), (dict(window_samples="100"), "window_samples"),
+    (dict(threshold=-1.0), "threshold"), (dict(check_every=True), "check_every"), (dict(check_every=2.0), "check_every"),
+    (dict(floor_fraction=0.0), "floor_fraction"), (dict(floor_fraction="0.1"), "floor_fraction"),
+    (dict(noise_window_factor=0.5), "noise_window_factor"), (dict(noise_window_factor="10"), "noise_window_factor"),
+    (dict(combinations=[[1.0, 0.0, math.nan]]), "combinations"), (dict(combinations=np.ones(3)), "combinations"),
+    (dict(scale_combinations=np.ones((2, 3))), "scale_combinations"),
+    (dict(scale_combinations=[[1.0, 0.0, math.inf], [0, 1, 0], [0, 0, 1]]), "scale_combinations"),
+])
+def test_bad_options_are_refused_with_their_name(kw, match):
+    args = dict(n_params=3, window_samples=100.0)
+    args.update(kw)
+    n = args.pop("n_params")
+    with pytest.raises(ValueError, match=match):
+        ExcitationMonitor(n, **args)
+
+
+def test_information_monitor_needs_a_positive_threshold():
+    with pytest.raises(ValueError, match="threshold"):
+        InformationMonitor(combinations=np.eye(1), scale_combinations=np.eye(1), reference_theta=[1.0], threshold=0.0,
+                           check_every=1, window_samples=10.0)
