@@ -107,13 +107,13 @@ def test_excited_is_level_at_or_below_the_threshold():
 
 def test_the_decision_is_taken_every_check_every_samples_and_held_between():
     phi, y = data(k=100)
-    m = ExcitationMonitor(3, window_samples=50.0, check_every=25, threshold=10.0)
+    m = ExcitationMonitor(3, window_samples=50.0, check_every=20, threshold=10.0)
     levels = [m.level]
     for i in range(100):
         m.update(phi[i], y[i])
         levels.append(m.level)
     changes = [i for i in range(1, 101) if levels[i] != levels[i - 1]]
-    assert changes == [25, 50, 75, 100]
+    assert changes == [20, 40, 60, 80, 100]
     assert m.excited  # level ≤ 10 on this well-excited window
 
 
@@ -181,8 +181,29 @@ def test_a_window_of_n_plus_one_and_a_half_samples_is_assessed():
     info = WindowedInformation(1, 3, window_samples=100.0)
     for i in range(300):
         info.update(phi[i], y[i])
-    assert math.isfinite(m.assess(info.matrix[0], 4.5))
+    level = m.assess(info.matrix[0], 4.5)
+    assert math.isfinite(level)
     assert m.assess(info.matrix[0], 4.0) == math.inf
+    # σ² = RSS/(W − n): W − n = 1.5 here, 2 at W = 5 (the floor's W cancels in the relative error)
+    at5 = ExcitationMonitor(3, window_samples=100.0, check_every=10**6).assess(info.matrix[0], 5.0)
+    assert level / at5 == pytest.approx(math.sqrt(2.0 / 1.5), rel=1e-9)
+
+
+def test_a_zero_reference_parameter_is_not_excited():
+    # explicit combinations (no floor): a combination whose reference size is 0 cannot be judged relative to it
+    phi, y = data()
+    m = fed(ExcitationMonitor(3, window_samples=100.0, check_every=10**6, combinations=np.eye(3), threshold=1e9,
+                              reference_theta=lambda: np.array([1.0, 0.0, 1.0])), phi, y)
+    assert m.evaluate() == math.inf and not m.excited
+
+
+def test_before_any_evaluation_nothing_is_known():
+    m = ExcitationMonitor(3, window_samples=100.0)
+    assert m.level == math.inf and m.excited is False and np.isnan(m.noise_variance)
+    assert np.all(np.isnan(m.window_theta)) and np.all(m.relative_std == math.inf)
+    i = InformationMonitor(combinations=np.eye(2), scale_combinations=np.eye(2), reference_theta=[1.0, 1.0],
+                           threshold=0.1, check_every=10, window_samples=100.0)
+    assert i.level == math.inf and i.excited is False and np.isnan(i.noise_variance)
 
 
 def test_row_and_push_are_update_in_two_steps_and_folded_is_the_last_fold():

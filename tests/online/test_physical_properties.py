@@ -32,10 +32,11 @@ def test_state_variable_filter_needs_a_cutoff_below_nyquist(fc):
         state_variable_filter(fc, dt_s=DT)
 
 
+@pytest.mark.parametrize("estimator", ["rls", "iv"])
 @pytest.mark.parametrize("cutoff, delay_s", [(None, 0.0), (50.0, 7e-3), (10.0, 2e-3), (400.0, 0.0)])
-def test_errors_start_after_the_warm_up(cutoff, delay_s):
+def test_errors_start_after_the_warm_up(cutoff, delay_s, estimator):
     # warm-up: max(3, ⌈2 periods of the cutoff / dt⌉) + the delay in samples; NaN errors before it
-    est = OnlinePhysical(dt_s=DT, cutoff_hz=cutoff, input_delay_s=delay_s)
+    est = OnlinePhysical(dt_s=DT, cutoff_hz=cutoff, input_delay_s=delay_s, estimator=estimator)
     fc = 0.05 / DT if cutoff is None else cutoff
     assert est.cutoff_hz == fc
     d = round(delay_s / DT)
@@ -147,9 +148,52 @@ def test_restart_puts_the_covariance_back_to_the_prior_and_keeps_theta():
     est.restart()
     np.testing.assert_array_equal(est._rls.theta, theta)
     np.testing.assert_allclose(est._rls.covariance, 49.0 * np.eye(5), rtol=1e-12)
+    given = np.diag([1.0, 2.0, 3.0, 4.0, 5.0])
+    est.restart(given)
+    np.testing.assert_allclose(est._rls.covariance, given, rtol=1e-12)
     iv = OnlinePhysical(dt_s=DT, estimator="iv")
     with pytest.raises(ValueError, match="covariance does not apply"):
         iv.restart(np.eye(5))
+
+
+@pytest.mark.parametrize("force, v_next", [(0.3, 0.0), (-0.45, 0.0), (0.8, 0.3), (-0.8, -0.3), (0.5, 0.0)])
+def test_auxiliary_model_sticks_inside_the_coulomb_force(force, v_next):
+    # the iv's auxiliary model M v' + Fv v + Fc sign(v) + K q + off = f, implicit Euler with set-valued
+    # friction: from rest it stays at rest while |f − K q − off| <= Fc, else it moves off with
+    # v = h (f − sign·Fc)/M (M = 1, Fc = 0.5, h = 1 ms; before the warm-up, so no fold moves the model)
+    est = OnlinePhysical(dt_s=DT, estimator="iv")
+    est._aux = (1.0, 0.0, 0.5, 0.0, 0.0)
+    est._vs = est._qs = 0.0
+    est.update(force, 0.0)
+    assert est._vs == pytest.approx(v_next * DT, abs=1e-15)
+    assert est._qs == pytest.approx(v_next * DT * DT, abs=1e-18)
+
+
+def test_auxiliary_model_of_a_moving_spring_mass_is_implicit_euler():
+    # moving (|v_free| > the friction impulse): v⁺ = (M v + h (f − K q − off − Fc sign))/(M + h Fv), q⁺ = q + h v⁺
+    est = OnlinePhysical(dt_s=DT, estimator="iv")
+    m, fv, fc, k, off = 2.0, 30.0, 0.1, 400.0, 0.2
+    est._aux = (m, fv, fc, k, off)
+    est._vs, est._qs = 0.5, 0.01
+    est._qs1 = est._qs2 = 0.01
+    est.update(1.0, 0.0)
+    v = (m * 0.5 + DT * (1.0 - k * 0.01 - off - fc)) / (m + DT * fv)
+    assert est._vs == pytest.approx(v, rel=1e-12)
+    assert est._qs == pytest.approx(0.01 + DT * v, rel=1e-12)
+
+
+@pytest.mark.parametrize("coulomb_from", ["model", "measured"])
+def test_iv_recovers_the_noise_free_spring_mass_whatever_the_coulomb_column(coulomb_from):
+    # noise-free data: both Coulomb columns are consistent (the measured sign is exact here)
+    force, q, truth = spring_mass_data(n=12000)
+    est = OnlinePhysical(dt_s=DT, prior_std=100.0, cutoff_hz=20.0, estimator="iv", coulomb_from=coulomb_from)
+    for f, x in zip(force.tolist(), q.tolist()):
+        est.update(f, x)
+    e = est.estimate()
+    assert e.n_updates > 0
+    for name in ("mass", "damping", "stiffness"):
+        assert getattr(e, name) == pytest.approx(truth[name], rel=0.05), name
+    assert e.coulomb == pytest.approx(truth["coulomb"], rel=0.3)
 
 
 def test_the_estimate_reports_the_monitor():

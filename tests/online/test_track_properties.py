@@ -286,3 +286,31 @@ def test_physical_delay_given_and_sidecar():
         with pytest.raises(FitError, match="meta.delay_s"):
             _physical_delay(make_record(rec.t, {"u": rec.u, "y": rec.y}, meta={"delay_s": bad}), rec.u,
                             input_delay_s=None, stiffness=True, window_s=2.0)
+
+
+def test_run_online_carries_the_sopdt_intervals_candidate_and_noise():
+    # with OnlineSopdt(estimator="iv") every row has the 95 % half-widths of the kept keys (only those),
+    # and the diagnostics the estimate's candidate and delay and the online noise estimate
+    import scipy.signal
+
+    from workbench.ident.sopdt import sopdt_discrete
+    from workbench.online.sopdt import OnlineSopdt
+    from workbench.params import reduce, retuned_build
+    from workbench.signals import multisine
+
+    ms = multisine(fs_hz=1000, period_s=1.0, band_hz=(5, 30), n_periods=1, rms=1.0, seed=0)
+    num, den = sopdt_discrete(reduce(retuned_build()).sopdt(), dt_s=DT)
+    y = scipy.signal.lfilter(num, den, ms.u) + 1e-6 * np.random.default_rng(0).standard_normal(ms.u.size)
+    rec = make_record(ms.t, {"u": ms.u, "y": y}, band_hz=(5, 30))
+    for keys, ci in ((("b0", "a0"), ["b0_ci95", "a0_ci95"]), (None, ["b0_ci95", "a1_ci95", "a0_ci95", "delay_s_ci95"])):
+        est = OnlineSopdt(dt_s=DT, estimator="iv")
+        tr = run_online(est, rec.u[:900], rec.y[:900], dt_s=DT, every=300, keys=keys)
+        assert [c for c in tr.estimates.columns if c.endswith("_ci95")] == ci
+        final = est.estimate()
+        want = est.intervals(final)
+        assert dict(tr.intervals) == pytest.approx({f"{k}_ci95": want[k] for k in (keys or want)})
+        assert tr.diagnostics["candidate"].iloc[-1] == final.candidate
+        assert tr.diagnostics["delay_samples"].iloc[-1] == final.delay_samples
+        assert tr.diagnostics["noise_std"].iloc[-1] == est.output_noise_std == tr.output_noise_std
+        assert tr.estimator == "iv" and tr.model == "sopdt" and final.n_updates > 0
+        assert np.isfinite(list(tr.intervals.values())).all()

@@ -193,7 +193,6 @@ class ExcitationMonitor:
             raise ValueError(f"noise_window_factor must be >= 1, got {noise_window_factor!r}")
         self.n_params = n
         self.window_samples = float(window_samples)
-        self.rho = 1.0 - 1.0 / self.window_samples
         self.threshold = float(threshold)
         self.check_every = int(check_every)
         self.floor_fraction = float(floor_fraction)
