@@ -95,10 +95,10 @@ def test_kalman_and_none_schemes_run_without_forgetting():
         assert est.monitor.window_samples == pytest.approx(30.0 / DT)  # an infinite memory: the 30 s cap
 
 
-def spring_mass_data(n=6000, delay=0, seed=0):
+def spring_mass_data(n=6000, delay=0, seed=0, k=40.0):
     """A rigid mass on a spring with viscous and Coulomb friction: the force written from the model,
     f[k − d] = M q'' + Fv q' + Fc sign(q') + K q + off, for a smooth multi-frequency q (analytic derivatives)."""
-    m, fv, fc, k, off = 2.0, 3.0, 0.5, 40.0, -0.2
+    m, fv, fc, off = 2.0, 3.0, 0.5, -0.2
     t = np.arange(n) * DT
     w = 2 * np.pi * np.array([0.7, 1.9, 4.3])
     a = np.array([0.05, 0.02, 0.01])
@@ -205,3 +205,16 @@ def test_the_estimate_reports_the_monitor():
     assert e.excited == est.monitor.excited and e.excitation_level == est.monitor.level
     assert e.n_updates == est.n_updates == est._rls.n_updates
     assert SVF_ORDER == 4
+
+
+def test_iv_with_a_stiffness_term_on_a_free_mass_still_learns():
+    # K = 0 in truth: the monitor judges K at its floor (the size that explains 1 % of the force's
+    # variation), not at |K̂| ≈ 0, so the estimator is not frozen for a parameter that is known to be ~0
+    force, q, truth = spring_mass_data(n=12000, k=0.0)
+    est = OnlinePhysical(dt_s=DT, prior_std=100.0, cutoff_hz=20.0, estimator="iv")
+    for f, x in zip(force.tolist(), q.tolist()):
+        est.update(f, x)
+    e = est.estimate()
+    assert e.n_updates > 0.5 * q.size
+    assert e.mass == pytest.approx(truth["mass"], rel=0.05) and e.damping == pytest.approx(truth["damping"], rel=0.05)
+    assert abs(e.stiffness) < 0.5

@@ -288,20 +288,43 @@ def test_physical_delay_given_and_sidecar():
                             input_delay_s=None, stiffness=True, window_s=2.0)
 
 
-def test_run_online_carries_the_sopdt_intervals_candidate_and_noise():
-    # with OnlineSopdt(estimator="iv") every row has the 95 % half-widths of the kept keys (only those),
-    # and the diagnostics the estimate's candidate and delay and the online noise estimate
+def sopdt_record(seconds=1):
     import scipy.signal
 
     from workbench.ident.sopdt import sopdt_discrete
-    from workbench.online.sopdt import OnlineSopdt
     from workbench.params import reduce, retuned_build
     from workbench.signals import multisine
 
-    ms = multisine(fs_hz=1000, period_s=1.0, band_hz=(5, 30), n_periods=1, rms=1.0, seed=0)
+    ms = multisine(fs_hz=1000, period_s=1.0, band_hz=(5, 30), n_periods=seconds, rms=1.0, seed=0)
     num, den = sopdt_discrete(reduce(retuned_build()).sopdt(), dt_s=DT)
     y = scipy.signal.lfilter(num, den, ms.u) + 1e-6 * np.random.default_rng(0).standard_normal(ms.u.size)
-    rec = make_record(ms.t, {"u": ms.u, "y": y}, band_hz=(5, 30))
+    return make_record(ms.t, {"u": ms.u, "y": y}, band_hz=(5, 30))
+
+
+@pytest.mark.parametrize("rows_per_s, every", [(2000.0, 1), (1000.0, 1), (300.0, 3), (100.0, 10)])
+def test_track_rows_are_floor_of_fs_over_rows_per_s_and_at_least_one_per_sample(rows_per_s, every):
+    from workbench.online.track import track
+
+    rec = sopdt_record()
+    rec = make_record(rec.t[:300], {"u": rec.u[:300], "y": rec.y[:300]}, band_hz=(5, 30))
+    tr = track(rec, rows_per_s=rows_per_s, detect_changes=False, start_window_s=0.3)
+    assert tr.every == every and len(tr.estimates) == math.ceil(300 / every)
+
+
+@pytest.mark.parametrize("rows_per_s", [0.0, math.inf, -5.0])
+def test_track_refuses_rows_per_s_that_is_not_a_positive_number(rows_per_s):
+    from workbench.online.track import track
+
+    with pytest.raises(ValueError, match="rows_per_s"):
+        track(record(1000.0, (1.0, 30.0)), rows_per_s=rows_per_s)
+
+
+def test_run_online_carries_the_sopdt_intervals_candidate_and_noise():
+    # with OnlineSopdt(estimator="iv") every row has the 95 % half-widths of the kept keys (only those),
+    # and the diagnostics the estimate's candidate and delay and the online noise estimate
+    from workbench.online.sopdt import OnlineSopdt
+
+    rec = sopdt_record()
     for keys, ci in ((("b0", "a0"), ["b0_ci95", "a0_ci95"]), (None, ["b0_ci95", "a1_ci95", "a0_ci95", "delay_s_ci95"])):
         est = OnlineSopdt(dt_s=DT, estimator="iv")
         tr = run_online(est, rec.u[:900], rec.y[:900], dt_s=DT, every=300, keys=keys)
