@@ -7,6 +7,7 @@ last block at g = 0. The errors below are block-constant (|e| = c over a block, 
 which makes every g a sum of logarithms written out in the test.
 """
 
+import dataclasses
 import math
 
 import numpy as np
@@ -337,3 +338,61 @@ def test_run_online_carries_the_sopdt_intervals_candidate_and_noise():
         assert tr.diagnostics["noise_std"].iloc[-1] == est.output_noise_std == tr.output_noise_std
         assert tr.estimator == "iv" and tr.model == "sopdt" and final.n_updates > 0
         assert np.isfinite(list(tr.intervals.values())).all()
+
+
+@pytest.mark.parametrize("name", ["dt_s", "block_s", "threshold", "reference_s"])
+def test_cusum_refusals_name_the_option(name):
+    with pytest.raises(ValueError, match=rf"^{name} must be a finite number > 0"):
+        CusumDetector(**{"dt_s": DT, name: 0.0})
+
+
+def test_a_block_of_exactly_zero_errors_is_skipped():
+    # mean e² = 0 has no logarithm: no decision, the statistic kept
+    det = CusumDetector(dt_s=DT, block_s=0.01, variance_ratio=math.e**2, threshold=100.0, warmup_s=0.0, reference_s=1e9)
+    feed_blocks(det, [1.0, 10.0, 0.0], 10)
+    assert det.statistic == pytest.approx(math.log(100.0) - 1.0)
+
+
+def test_warm_up_learns_the_level_toward_each_block():
+    # in the warm-up the reference moves toward each block's level at block_s/reference_s (here ½), so after
+    # blocks at ln mean e² = 0 then 2 the reference is 1, and a first tested block at e^2 (ln 4) adds 4 − 1 − 1
+    block = 10
+    det = CusumDetector(dt_s=DT, block_s=block * DT, variance_ratio=math.e**2, threshold=100.0, warmup_s=0.015,
+                        reference_s=2 * block * DT)
+    feed_blocks(det, [1.0, math.e, math.e**2], block)
+    assert det.statistic == pytest.approx(4.0 - 1.0 - 1.0)
+
+
+def test_track_sopdt_maps_to_physical_with_the_input_gain_and_takes_a_nominal():
+    from workbench.online.sopdt import REPORT_SOPDT, start_scales
+    from workbench.online.track import _prefilter_band, track
+
+    rec = sopdt_record()
+    # (to_physical needs the gain: without it the mapping fails and the columns are NaN)
+    tr = track(rec, input_gain_nm_per_a=0.3957, detect_changes=False)
+    est = tr.final
+    assert {"mass", "damping", "stiffness"} <= set(tr.estimates.columns)
+    assert np.isfinite([est["mass"], est["damping"], est["stiffness"]]).all()
+    nominal = dataclasses.replace(REPORT_SOPDT, b0=2.0 * REPORT_SOPDT.b0)
+    given = track(rec, options={"nominal": nominal}, detect_changes=False)
+    assert given.scales == start_scales(rec.u, rec.y, dt_s=DT, band_hz=_prefilter_band(rec), nominal=nominal)
+
+
+def test_track_physical_reports_its_estimator_and_errors_name_the_record():
+    from workbench.online.track import track
+
+    force, q = physical_record()
+    rec = make_record(np.arange(q.size) * DT, {"u": force, "y": q}, source="axis.csv")
+    assert track(rec, model="physical", input_delay_s=0.0, detect_changes=False).estimator == "iv"
+    assert track(rec, model="physical", input_delay_s=0.0, detect_changes=False, estimator="rls").estimator == "rls"
+    with pytest.raises(FitError) as err:
+        track(rec, model="physical", input_delay_s=0.0, options={"scheme": "fast"})
+    assert err.value.path == "axis.csv"
+
+
+def physical_record(n=1500):
+    t = np.arange(n) * DT
+    q = 0.05 * np.sin(2 * np.pi * 1.3 * t) + 0.02 * np.sin(2 * np.pi * 4.1 * t)
+    v = np.gradient(q, DT)
+    acc = np.gradient(v, DT)
+    return 2.0 * acc + 3.0 * v + 40.0 * q, q
