@@ -396,3 +396,12 @@ def physical_record(n=1500):
     v = np.gradient(q, DT)
     acc = np.gradient(v, DT)
     return 2.0 * acc + 3.0 * v + 40.0 * q, q
+
+
+@pytest.mark.parametrize("kw, message", [(dict(model="arx"), "model must be one of sopdt, physical, got 'arx'"),
+                                         (dict(estimator="ls"), "estimator must be one of iv, rls, got 'ls'")])
+def test_track_refuses_an_unknown_model_or_estimator_naming_the_choices(kw, message):
+    from workbench.online.track import track
+
+    with pytest.raises(FitError, match=f"^{message}$"):
+        track(record(1000.0), **kw)
