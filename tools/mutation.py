@@ -31,6 +31,8 @@ import sys
 import tempfile
 from pathlib import Path
 
+import numpy as np
+
 #: Each core module's own fast tests (the mutants are run against these only).
 TESTS = {
     "workbench/control/lqg.py": ["tests/control/test_lqg.py", "tests/control/test_lqg_delay.py",
@@ -128,7 +130,6 @@ def main(argv: list[str] | None = None) -> int:
             subprocess.run(["mutmut", "run", "--max-children", str(a.max_children), "no.mutant.matches.this"],
                            cwd=work, check=False, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
             meta = json.loads((work / "mutants" / f"{a.module}.meta").read_text())
-            import numpy as np  # the sample as docs/mutation.md states it
             keys = sorted(meta["exit_code_by_key"])
             names = list(np.random.default_rng(a.seed).choice(keys, min(a.sample, len(keys)), replace=False))
             print(f"{a.module}: a sample of {len(names)} of {len(keys)} mutants (seed {a.seed})")

@@ -405,3 +405,17 @@ def test_track_refuses_an_unknown_model_or_estimator_naming_the_choices(kw, mess
 
     with pytest.raises(FitError, match=f"^{message}$"):
         track(record(1000.0), **kw)
+
+
+def test_track_physical_filters_at_twice_the_records_band():
+    # a record with a band: the state-variable filter's cutoff is 2·f_hi (at most 0.4 fs), as the batch
+    # `identify --model physical` filters; the same run as OnlinePhysical at that cutoff
+    from workbench.online.physical import OnlinePhysical
+    from workbench.online.track import track
+
+    force, q = physical_record()
+    rec = make_record(np.arange(q.size) * DT, {"u": force, "y": q}, band_hz=(1.0, 10.0))
+    tr = track(rec, model="physical", input_delay_s=0.0, detect_changes=False)
+    ref = run_online(OnlinePhysical(dt_s=DT, cutoff_hz=20.0, input_delay_s=0.0, estimator="iv"), force, q, dt_s=DT,
+                     every=tr.every, keys=tr.keys)
+    np.testing.assert_allclose(tr.estimates.to_numpy(float), ref.estimates.to_numpy(float), rtol=1e-12, equal_nan=True)
