@@ -399,7 +399,7 @@ def physical_record(n=1500):
 
 
 @pytest.mark.parametrize("kw, message", [(dict(model="arx"), "model must be one of sopdt, physical, got 'arx'"),
-                                         (dict(estimator="ls"), "estimator must be one of iv, rls, got 'ls'")])
+                                         (dict(estimator="ls"), "estimator must be one of rls, iv, got 'ls'")])
 def test_track_refuses_an_unknown_model_or_estimator_naming_the_choices(kw, message):
     from workbench.online.track import track
 
