@@ -5,14 +5,14 @@ Usage (from the repository root; slow: each mutant is a recompile)::
     python tools/mutation_jit.py workbench/online/_kernels.py --sample 40 --keep /tmp/mk
     python tools/mutation_jit.py workbench/online/_kernels.py --survivors /tmp/mk   # after adding tests
 
-mutmut 3 makes no mutants of a decorated function (``@nb.njit`` included), so its run of
-``_kernels.py`` mutates only the module-level constants. This script makes mutmut's own
+mutmut 3 makes no mutants of a decorated function (``@nb.njit`` included), and every function
+of ``_kernels.py`` is one. This script makes mutmut's own
 mutations (``mutmut.mutation.file_mutation.create_mutations``, the same operators) of the
 ``@njit`` functions' bodies: the decorators are swapped for a stand-in mutmut accepts for the
 mutation and put back on each mutant. Each mutant is written over the module in a scratch copy of the working tree
 (as ``tools/mutation.py`` makes it) and the module's tests are run on it in a fresh process
-with a fresh numba cache (``NUMBA_CACHE_DIR``), ``-x``: a failing test (a compile error
-included) kills it. The sample is seeded:
+with a fresh numba cache (``NUMBA_CACHE_DIR``), ``-x``: a failing test, a compile error or a
+crash (numba does not check bounds: an index mutant can write out of them) kills it. The sample is seeded:
 ``numpy.random.default_rng(SEED).choice(len(mutants), N, replace=False)``.
 """
 
@@ -35,7 +35,7 @@ from mutmut.mutation.file_mutation import create_mutations, deep_replace
 
 #: The compiled module's fast tests (the compiled path against the numpy reference).
 TESTS = {
-    "workbench/online/_kernels.py": ["tests/online/test_rls_kernel.py", "tests/online/test_kernels_properties.py"],
+    "workbench/online/_kernels.py": ["tests/online/test_rls_kernel.py"],
 }
 #: ``-k`` expressions leaving out slow tests.
 SLOW = {
