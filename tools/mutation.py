@@ -43,6 +43,10 @@ TESTS = {
     "workbench/online/iv.py": ["tests/online/test_iv.py", "tests/online/test_iv_properties.py"],
     "workbench/ident/sopdt.py": ["tests/ident/test_sopdt.py", "tests/ident/test_sopdt_properties.py"],
     "workbench/ident/arx.py": ["tests/ident/test_arx.py", "tests/ident/test_arx_properties.py"],
+    "workbench/ident/free_decay.py": ["tests/ident/test_physical.py", "tests/ident/test_free_decay_properties.py"],
+    "workbench/ident/physical.py": ["tests/ident/test_physical.py", "tests/ident/test_physical_properties.py"],
+    "workbench/ident/idim.py": ["tests/ident/test_physical.py", "tests/ident/test_idim_properties.py"],
+    "workbench/ident/frf.py": ["tests/ident/test_frf.py", "tests/ident/test_frf_properties.py"],
 }
 
 #: Tests left out of the mutation runs for their time (seconds each); ``-k`` expressions.
@@ -83,6 +87,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("-k", dest="select", help="pytest -k expression (default: SLOW's entry for the module)")
     ap.add_argument("--keep", type=Path, help="scratch directory to use and keep (default: a temporary one)")
     ap.add_argument("--survivors", type=Path, help="re-test the survivors of an earlier --keep run in this directory")
+    ap.add_argument("--sample", type=int, help="run only a seeded random sample of this many mutants (seed 16)")
     a = ap.parse_args(argv)
     root = Path(subprocess.run(["git", "rev-parse", "--show-toplevel"], check=True, capture_output=True,
                                text=True).stdout.strip())
@@ -110,7 +115,17 @@ def main(argv: list[str] | None = None) -> int:
         work.mkdir(parents=True, exist_ok=True)
         _copy_tree(root, work)
         _narrow_config(work / "pyproject.toml", a.module, tests, a.select or SLOW.get(a.module))
-        subprocess.run(["mutmut", "run", "--max-children", str(a.max_children)], cwd=work, check=False,
+        names = []
+        if a.sample:  # generate the mutants only (no name matches), then draw the sample as docs/mutation.md says
+            subprocess.run(["mutmut", "run", "--max-children", "1", "__generate_only__"], cwd=work, check=False,
+                           capture_output=True)
+            listed = subprocess.run(["mutmut", "results", "--all", "true"], cwd=work, capture_output=True,
+                                    text=True).stdout.splitlines()
+            every = sorted(ln.split(":")[0].strip() for ln in listed if ":" in ln)
+            import numpy as np
+            names = list(np.random.default_rng(16).choice(every, min(a.sample, len(every)), replace=False))
+            print(f"{a.module}: a seeded sample of {len(names)} of its {len(every)} mutants")
+        subprocess.run(["mutmut", "run", "--max-children", str(a.max_children), *names], cwd=work, check=False,
                        stdout=subprocess.DEVNULL)
     subprocess.run(["mutmut", "export-cicd-stats"], cwd=work, check=True, stdout=subprocess.DEVNULL)
     stats = json.loads((work / "mutants" / "mutmut-cicd-stats.json").read_text())

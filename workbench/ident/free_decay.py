@@ -35,7 +35,9 @@ class FreeDecayFit:
     (from the Jacobian at the optimum, σ²(JᵀJ)⁻¹); the nuisance initial state
     ``initial_angle_rad``, ``initial_velocity_rad_per_s``; ``fit_percent`` of the
     simulated to the measured angle, ``residual_rms_rad``; ``time_s``,
-    ``theta_measured``, ``theta_fitted`` (rad).
+    ``theta_measured``, ``theta_fitted`` (rad); ``warnings``: a poor fit (below
+    :data:`workbench.ident.sopdt.MIN_FIT_PERCENT`), which on this multimodal output-error cost is
+    usually a local minimum (another ``initial_guess`` may find the global one).
     """
 
     coulomb_nm: float
@@ -49,6 +51,7 @@ class FreeDecayFit:
     time_s: np.ndarray
     theta_measured: np.ndarray
     theta_fitted: np.ndarray
+    warnings: tuple[str, ...] = ()
 
 
 def _pendulum_decay(t: np.ndarray, *, inertia: float, mgl: float, coulomb: float, viscous: float,
@@ -209,6 +212,12 @@ def free_decay_fit(
     except np.linalg.LinAlgError:
         raise FitError("free-decay fit is singular: the decay does not separate Coulomb and viscous friction",
                        path=source) from None
+    from .sopdt import MIN_FIT_PERCENT  # here: sopdt is a heavier import than this module needs otherwise
+
+    fit = fit_percent(theta, fitted)
+    warns = () if fit >= MIN_FIT_PERCENT else (
+        f"poor fit: the free-decay model explains {fit:.1f} % of the angle (below {MIN_FIT_PERCENT:g} %); "
+        "the optimiser may have stopped in a local minimum: give initial_guess",)
     return FreeDecayFit(
         coulomb_nm=float(res.x[0]),
         viscous_nms_per_rad=float(res.x[1]),
@@ -216,9 +225,10 @@ def free_decay_fit(
         viscous_std_nms_per_rad=float(std[1]),
         initial_angle_rad=float(res.x[2]),
         initial_velocity_rad_per_s=float(res.x[3]),
-        fit_percent=fit_percent(theta, fitted),
+        fit_percent=fit,
         residual_rms_rad=float(np.sqrt(np.mean(resid**2))),
         time_s=readonly(t, dtype=float),
         theta_measured=readonly(theta, dtype=float),
         theta_fitted=readonly(fitted, dtype=float),
+        warnings=warns,
     )

@@ -175,13 +175,13 @@ def physical_from_sopdt(
         # full covariance of (b0, a1, a0[, delay]): the fit's coefficients are strongly
         # correlated (b0-a1 ~0.9 on the knee), which independent half-widths would ignore
         cov = np.asarray(cov, dtype=float)
-        if cov.shape not in ((3, 3), (4, 4)) or not np.all(np.isfinite(cov)):
-            raise ValueError(f"cov must be a finite 3x3 or 4x4 covariance of (b0, a1, a0[, delay]), got {cov.shape}")
+        if cov.shape not in ((3, 3), (4, 4)) or not np.all(np.isfinite(cov)) or np.any(np.diag(cov) < 0):
+            raise ValueError("cov must be a finite 3x3 or 4x4 covariance of (b0, a1, a0[, delay]) with variances "
+                             f">= 0, got shape {cov.shape}")
         theta = np.array([b0, a1, a0])
         sigma_rel = cov[:3, :3] / np.outer(theta, theta)
-        ci95 = {"b0": Z95 * math.sqrt(cov[0, 0]), "a1": Z95 * math.sqrt(cov[1, 1]),
-                "a0": Z95 * math.sqrt(cov[2, 2]),
-                "delay_s": Z95 * math.sqrt(cov[3, 3]) if cov.shape == (4, 4) else 0.0}
+        # the coefficients' intervals come from sigma_rel below; only the delay's is taken as it is
+        ci95 = {"delay_s": Z95 * math.sqrt(cov[3, 3]) if cov.shape == (4, 4) else 0.0}
     half = None if ci95 is None else _check_ci95(ci95)
     n = p.motor_to_cable_m_per_rad
 

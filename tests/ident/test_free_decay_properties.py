@@ -1,0 +1,168 @@
+"""Properties of the free-decay pendulum model and fit (workbench.ident.free_decay), for mutation testing.
+
+References (J θ'' = −mgl sin θ − Fv θ' − Fc sign(θ')):
+* energy, Coulomb friction only: between two turning points a and b the potential energy lost
+  equals the friction work, mgl (cos b − cos a) = Fc |a − b| (exact for the nonlinear pendulum);
+  it sticks at a turning point where gravity cannot overcome friction, mgl |sin θ| <= Fc;
+* viscous friction only, small angles (sin θ = θ to 2e-7 at 1 mrad): the damped oscillator
+  θ(t) = θ0 e^{−σt} (cos ω_d t + σ/ω_d sin ω_d t), σ = Fv/(2J), ω_d² = mgl/J − σ²;
+* the start values split the first half swing's loss evenly: Coulomb alone loses 2 Fc/mgl of
+  amplitude per half swing (small angles), viscous alone multiplies it by exp(−π ζ/sqrt(1 − ζ²)),
+  Fv = 2 ζ sqrt(J mgl) (the module's docstring), so each guess is half its friction;
+* the fit of noise-free data from the model (checked above) recovers its parameters and initial state.
+"""
+
+import math
+
+import numpy as np
+import pytest
+from scipy import optimize, signal
+
+from workbench.errors import FitError
+from workbench.ident.free_decay import _decay_guess, _pendulum_decay, free_decay_fit
+
+J, MGL, FC, FV = 0.05, 2.94, 0.24, 0.0613  # test_physical.py's pendulum
+
+
+def _turning_points(theta):
+    # the sample grid is fine enough (1e-4 s) that a peak's sample is within ½ω²a·dt² < 2e-7 rad of it
+    peaks, _ = signal.find_peaks(np.abs(theta))
+    return theta[peaks]
+
+
+def test_coulomb_decay_conserves_energy_between_turning_points():
+    t = np.arange(0.0, 6.0, 1e-4)
+    th = _pendulum_decay(t, inertia=J, mgl=MGL, coulomb=FC, viscous=0.0, theta0=0.8, omega0=0.0)
+    # the exact turning points: mgl (cos b − cos a) = Fc |a − b|;
+    # the last is the rest angle (the swing ends on the same side: |mgl sin b| <= Fc there)
+    want, a = [], 0.8
+    while MGL * abs(math.sin(a)) > FC:
+        m = abs(a)  # by symmetry from +m: b in (−m, m) with mgl (cos b − cos m) = Fc (m − b)
+        b = math.copysign(1.0, a) * optimize.brentq(lambda x: MGL * (math.cos(x) - math.cos(m)) - FC * (m - x),
+                                                    -m, m * (1 - 1e-9), xtol=1e-14)
+        want.append(b)
+        a = b
+    assert np.sign(want).tolist() == [-1, 1, -1, 1, 1]  # the case under test: four reversals, then it sticks
+    got = _turning_points(th)
+    np.testing.assert_allclose(got[:4], want[:4], atol=1e-6)
+    # it sticks at the last turning point and stays there
+    assert th[-1] == pytest.approx(want[-1], abs=1e-9)
+    assert np.all(th[-1000:] == th[-1])
+
+
+def test_small_viscous_decay_is_the_damped_oscillator():
+    t = np.arange(0.0, 4.0, 1e-3)
+    th0 = 1e-3
+    th = _pendulum_decay(t, inertia=J, mgl=MGL, coulomb=0.0, viscous=FV, theta0=th0, omega0=0.0)
+    sigma = FV / (2 * J)
+    wd = math.sqrt(MGL / J - sigma**2)
+    want = th0 * np.exp(-sigma * t) * (np.cos(wd * t) + sigma / wd * np.sin(wd * t))
+    np.testing.assert_allclose(th, want, atol=1e-9)  # 1e-6 of the amplitude
+
+
+def test_initial_velocity_is_the_derivative_at_the_start():
+    # from θ = 0 with θ' = ω0 the linearised, undamped swing is (ω0/ω) sin ωt
+    t = np.arange(0.0, 0.5, 1e-3)
+    w0 = 2e-3
+    th = _pendulum_decay(t, inertia=J, mgl=MGL, coulomb=0.0, viscous=0.0, theta0=0.0, omega0=w0)
+    w = math.sqrt(MGL / J)
+    np.testing.assert_allclose(th, w0 / w * np.sin(w * t), atol=1e-9)
+
+
+@pytest.mark.parametrize("theta0, moves", [(0.0, False), (0.08, False), (-0.08, False), (0.09, True),
+                                           (-0.09, True)])
+def test_released_at_rest_it_moves_only_if_gravity_beats_friction(theta0, moves):
+    # mgl sin θ0 against Fc = 0.24: sin θ0 = 0.0816 is the boundary (0.08 -> 0.235 N·m, 0.09 -> 0.264 N·m)
+    t = np.arange(0.0, 1.0, 1e-3)
+    th = _pendulum_decay(t, inertia=J, mgl=MGL, coulomb=FC, viscous=FV, theta0=theta0, omega0=0.0)
+    if not moves:
+        assert np.all(th == theta0)
+    else:  # it swings towards 0 (gravity's side), and loses amplitude
+        assert np.sign(th[1] - theta0) == -np.sign(theta0) and np.max(np.abs(th[1:])) < abs(theta0)
+
+
+def test_start_values_split_the_first_half_swing_loss_evenly():
+    t = np.arange(0.0, 6.0, 1e-3)
+    th = _pendulum_decay(t, inertia=J, mgl=MGL, coulomb=0.02, viscous=0.0, theta0=0.05, omega0=0.0)
+    fc, fv = _decay_guess(t, th, J, MGL)
+    assert fc == pytest.approx(0.01, rel=2e-3)  # half of Fc = 0.02 (small angle: 0.05 rad)
+    th = _pendulum_decay(t, inertia=J, mgl=MGL, coulomb=0.0, viscous=FV, theta0=0.05, omega0=0.0)
+    fc, fv = _decay_guess(t, th, J, MGL)
+    zeta = FV / (2 * math.sqrt(J * MGL))
+    assert fv == pytest.approx(FV / 2 / math.sqrt(1 - zeta**2), rel=2e-3)  # half of Fv, log decrement
+
+
+@pytest.mark.parametrize("theta0, omega0", [(0.8, 0.0), (0.2, 2.0)])
+def test_noise_free_fit_recovers_friction_and_initial_state(theta0, omega0):
+    t = np.arange(0.0, 5.0, 0.01)
+    th = _pendulum_decay(t, inertia=J, mgl=MGL, coulomb=FC, viscous=FV, theta0=theta0, omega0=omega0)
+    r = free_decay_fit(t, th, inertia_kgm2=J, gravity_torque_nm=MGL)
+    assert r.coulomb_nm == pytest.approx(FC, rel=1e-5)
+    assert r.viscous_nms_per_rad == pytest.approx(FV, rel=1e-5)
+    assert r.initial_angle_rad == pytest.approx(theta0, abs=1e-6)
+    assert r.initial_velocity_rad_per_s == pytest.approx(omega0, abs=1e-4)
+    assert r.fit_percent > 99.99 and r.residual_rms_rad < 1e-6 and r.warnings == ()
+    np.testing.assert_allclose(r.theta_fitted, th, atol=1e-5)
+    assert np.array_equal(r.time_s, t) and np.array_equal(r.theta_measured, th)
+
+
+def test_standard_errors_scale_with_the_noise_and_cover_the_truth():
+    # σ²(JᵀJ)⁻¹: the std is proportional to the noise level (same noise shape at two levels)
+    t = np.arange(0.0, 5.0, 0.01)
+    th = _pendulum_decay(t, inertia=J, mgl=MGL, coulomb=FC, viscous=FV, theta0=0.8, omega0=0.0)
+    e = np.random.default_rng(3).standard_normal(t.size)
+    a = free_decay_fit(t, th + 1e-3 * e, inertia_kgm2=J, gravity_torque_nm=MGL)
+    b = free_decay_fit(t, th + 2e-3 * e, inertia_kgm2=J, gravity_torque_nm=MGL)
+    assert b.coulomb_std_nm / a.coulomb_std_nm == pytest.approx(2.0, rel=0.05)
+    assert b.viscous_std_nms_per_rad / a.viscous_std_nms_per_rad == pytest.approx(2.0, rel=0.05)
+    for r in (a, b):
+        assert abs(r.coulomb_nm - FC) < 3 * r.coulomb_std_nm and abs(r.viscous_nms_per_rad - FV) < 3 * r.viscous_std_nms_per_rad
+        assert r.residual_rms_rad == pytest.approx(float(np.sqrt(np.mean((r.theta_fitted - r.theta_measured) ** 2))))
+    # the residual rms is the noise's (4 parameters among 500 samples)
+    assert a.residual_rms_rad == pytest.approx(1e-3 * np.std(e), rel=0.05)
+
+
+def test_a_given_initial_guess_is_used_and_checked():
+    t = np.arange(0.0, 5.0, 0.01)
+    th = _pendulum_decay(t, inertia=J, mgl=MGL, coulomb=FC, viscous=FV, theta0=0.6, omega0=0.0)
+    # from 0.6 rad the default start (0.159, 0.143) ends in a local minimum (84 %); all-Coulomb (2·0.159, 0) does not
+    r = free_decay_fit(t, th, inertia_kgm2=J, gravity_torque_nm=MGL,
+                       initial_guess={"coulomb_nm": 0.318, "viscous_nms_per_rad": 0.0})
+    assert r.coulomb_nm == pytest.approx(FC, rel=1e-5) and r.viscous_nms_per_rad == pytest.approx(FV, rel=1e-5)
+    for bad, err in (({"coulomb_nm": 0.1}, ValueError), ({"coulomb_nm": -0.1, "viscous_nms_per_rad": 0.1}, ValueError),
+                     ({"coulomb_nm": 0.1, "viscous_nms_per_rad": 0.1, "x": 1.0}, ValueError),
+                     ({"coulomb_nm": 0.1, "viscous_nms_per_rad": math.nan}, ValueError), ([0.1, 0.1], TypeError)):
+        with pytest.raises(err):
+            free_decay_fit(t, th, inertia_kgm2=J, gravity_torque_nm=MGL, initial_guess=bad)
+
+
+@pytest.mark.parametrize("case, match", [("short", "samples"), ("backwards", "increasing")])
+def test_unusable_records_are_fit_errors_naming_the_source(case, match):
+    t = np.arange(0.0, 5.0, 0.01)
+    th = 0.1 * np.cos(7.7 * t)
+    if case == "short":
+        t, th = t[:19], th[:19]
+    else:
+        t = t.copy()
+        t[10] = t[9]
+    with pytest.raises(FitError, match=match) as exc:
+        free_decay_fit(t, th, inertia_kgm2=J, gravity_torque_nm=MGL, source="decay.csv")
+    assert str(exc.value).startswith("decay.csv: ")
+
+
+@pytest.mark.parametrize("kw", [{"inertia_kgm2": 0.0}, {"inertia_kgm2": math.inf}, {"gravity_torque_nm": -1.0},
+                                {"gravity_torque_nm": math.nan}])
+def test_non_positive_pendulum_constants_are_refused(kw):
+    t = np.arange(0.0, 1.0, 0.01)
+    with pytest.raises(ValueError):
+        free_decay_fit(t, np.cos(t), **({"inertia_kgm2": J, "gravity_torque_nm": MGL} | kw))
+
+
+def test_poor_fit_in_a_local_minimum_is_said_so():
+    # from 0.3 rad the decay sticks after two half swings and the default start ends in a local
+    # minimum that explains less than nothing (fit < 0 %): a result the fit cannot stand behind
+    t = np.arange(0.0, 5.0, 0.01)
+    th = _pendulum_decay(t, inertia=J, mgl=MGL, coulomb=FC, viscous=FV, theta0=0.3, omega0=0.0)
+    r = free_decay_fit(t, th, inertia_kgm2=J, gravity_torque_nm=MGL)
+    assert r.fit_percent < 50.0  # the case under test
+    assert len(r.warnings) == 1 and r.warnings[0].startswith("poor fit") and "initial_guess" in r.warnings[0]
