@@ -47,6 +47,8 @@ TESTS = {
     "workbench/ident/physical.py": ["tests/ident/test_physical.py", "tests/ident/test_physical_properties.py"],
     "workbench/ident/idim.py": ["tests/ident/test_physical.py", "tests/ident/test_idim_properties.py"],
     "workbench/ident/frf.py": ["tests/ident/test_frf.py", "tests/ident/test_frf_properties.py"],
+    "workbench/online/sopdt.py": ["tests/online/test_sopdt.py", "tests/online/test_rls_kernel.py",
+                                  "tests/online/test_sopdt_properties.py"],
 }
 
 #: Tests left out of the mutation runs for their time (seconds each); ``-k`` expressions.
@@ -54,6 +56,7 @@ SLOW = {
     "workbench/online/rls.py": "not long_poorly_excited",
     "workbench/online/iv.py": "not cli_tracks and not candidate_walks",
     "workbench/ident/sopdt.py": "not (cover_the_truth and 11)",
+    "workbench/online/sopdt.py": "not (second_process or bank_over_a_long_record)",
 }
 
 
@@ -129,7 +132,9 @@ def main(argv: list[str] | None = None) -> int:
                        stdout=subprocess.DEVNULL)
     subprocess.run(["mutmut", "export-cicd-stats"], cwd=work, check=True, stdout=subprocess.DEVNULL)
     stats = json.loads((work / "mutants" / "mutmut-cicd-stats.json").read_text())
-    survivors = subprocess.run(["mutmut", "results"], cwd=work, capture_output=True, text=True).stdout
+    survivors = "".join(ln for ln in subprocess.run(["mutmut", "results"], cwd=work, capture_output=True,
+                                                    text=True).stdout.splitlines(keepends=True)
+                        if not ln.rstrip().endswith(": not checked"))  # a --sample run leaves the rest unchecked
     checked = stats["killed"] + stats["survived"] + stats["no_tests"]  # a mutant no test runs is not killed
     print(f"{a.module}: {stats['killed']}/{checked} killed ({100 * stats['killed'] / max(checked, 1):.0f} %); "
           f"{json.dumps({k: v for k, v in stats.items() if k not in ('killed', 'survived')})}")
