@@ -82,7 +82,7 @@ def test_released_at_rest_it_moves_only_if_gravity_beats_friction(theta0, moves)
 
 
 def test_start_values_split_the_first_half_swing_loss_evenly():
-    t = np.arange(0.0, 6.0, 1e-3)
+    t = 5.0 + np.arange(0.0, 6.0, 1e-3)  # a record that does not start at t = 0
     th = _pendulum_decay(t, inertia=J, mgl=MGL, coulomb=0.02, viscous=0.0, theta0=0.05, omega0=0.0)
     fc, fv = _decay_guess(t, th, J, MGL)
     assert fc == pytest.approx(0.01, rel=2e-3)  # half of Fc = 0.02 (small angle: 0.05 rad)
@@ -90,6 +90,9 @@ def test_start_values_split_the_first_half_swing_loss_evenly():
     fc, fv = _decay_guess(t, th, J, MGL)
     zeta = FV / (2 * math.sqrt(J * MGL))
     assert fv == pytest.approx(FV / 2 / math.sqrt(1 - zeta**2), rel=2e-3)  # half of Fv, log decrement
+    # with 0.1 mrad of noise the peaks are still one per half swing (not the noise's wiggles): within 5 %
+    noisy = th + 1e-4 * np.random.default_rng(5).standard_normal(t.size)
+    assert _decay_guess(t, noisy, J, MGL)[1] == pytest.approx(fv, rel=0.05)
 
 
 @pytest.mark.parametrize("theta0, omega0", [(0.8, 0.0), (0.2, 2.0)])
@@ -132,7 +135,7 @@ def test_a_given_initial_guess_is_used_and_checked():
     for bad, err in (({"coulomb_nm": 0.1}, ValueError), ({"coulomb_nm": -0.1, "viscous_nms_per_rad": 0.1}, ValueError),
                      ({"coulomb_nm": 0.1, "viscous_nms_per_rad": 0.1, "x": 1.0}, ValueError),
                      ({"coulomb_nm": 0.1, "viscous_nms_per_rad": math.nan}, ValueError), ([0.1, 0.1], TypeError)):
-        with pytest.raises(err):
+        with pytest.raises(err, match="initial_guess"):  # refused as such, not by the optimiser's bounds
             free_decay_fit(t, th, inertia_kgm2=J, gravity_torque_nm=MGL, initial_guess=bad)
 
 
@@ -150,12 +153,32 @@ def test_unusable_records_are_fit_errors_naming_the_source(case, match):
     assert str(exc.value).startswith("decay.csv: ")
 
 
-@pytest.mark.parametrize("kw", [{"inertia_kgm2": 0.0}, {"inertia_kgm2": math.inf}, {"gravity_torque_nm": -1.0},
+@pytest.mark.parametrize("kw", [{"inertia_kgm2": 0.0}, {"inertia_kgm2": math.inf}, {"inertia_kgm2": -J},
+                                {"gravity_torque_nm": -1.0}, {"gravity_torque_nm": 0.0}, {"gravity_torque_nm": math.inf},
                                 {"gravity_torque_nm": math.nan}])
 def test_non_positive_pendulum_constants_are_refused(kw):
     t = np.arange(0.0, 1.0, 0.01)
-    with pytest.raises(ValueError):
+    with pytest.raises(ValueError, match="must be > 0"):
         free_decay_fit(t, np.cos(t), **({"inertia_kgm2": J, "gravity_torque_nm": MGL} | kw))
+
+
+def test_a_light_pendulum_and_the_shortest_record_are_accepted():
+    # m g l = 0.5 N·m (any positive value is a pendulum)
+    j, mgl = 0.01, 0.5
+    t = np.arange(0.0, 5.0, 0.01)
+    th = _pendulum_decay(t, inertia=j, mgl=mgl, coulomb=0.02, viscous=0.01, theta0=0.5, omega0=0.0)
+    r = free_decay_fit(t, th, inertia_kgm2=j, gravity_torque_nm=mgl,
+                       initial_guess={"coulomb_nm": 0.02, "viscous_nms_per_rad": 0.01})
+    assert r.coulomb_nm == pytest.approx(0.02, rel=1e-4) and r.viscous_nms_per_rad == pytest.approx(0.01, rel=1e-4)
+    # 20 samples, the documented minimum, are fitted (whatever the fit of so few is worth)
+    assert free_decay_fit(t[::25], th[::25], inertia_kgm2=j, gravity_torque_nm=mgl).time_s.size == 20
+
+
+def test_theta_must_have_the_samples_of_t():
+    t = np.arange(0.0, 1.0, 0.01)
+    with pytest.raises(FitError, match="theta has 99 samples, t has 100") as exc:
+        free_decay_fit(t, np.cos(t)[:-1], inertia_kgm2=J, gravity_torque_nm=MGL, source="decay.csv")
+    assert str(exc.value).startswith("decay.csv: ")
 
 
 def test_poor_fit_in_a_local_minimum_is_said_so():

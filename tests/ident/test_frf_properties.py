@@ -16,6 +16,7 @@ import math
 
 import numpy as np
 import pytest
+import scipy.signal
 
 from workbench.data import make_record
 from workbench.errors import DataError, FitError
@@ -48,7 +49,16 @@ def test_a_linear_relation_per_period_is_exact_even_with_a_noisy_input(d, g):
     assert np.mean(frf.noise_var_u) == pytest.approx(0.3**2, rel=0.15)  # unitary DFT: σ² per line
     np.testing.assert_allclose(frf.magnitude, g, rtol=1e-12)
     np.testing.assert_allclose(frf.phase_rad, -2 * np.pi * frf.f_hz * d / FS, atol=1e-9)  # unwrapped
-    assert frf.f_hz == pytest.approx(LINES * FS / N, rel=1e-12) and frf.n_averages == P
+    assert frf.f_hz == pytest.approx(LINES * FS / N, rel=1e-12) and frf.n_averages == P and frf.fs_hz == FS
+    assert np.all(frf.coherence <= 1.0) and np.all(frf.reliable)
+
+
+def test_no_output_at_a_line_is_coherence_zero_and_an_exact_zero():
+    # Y_p = 0 at every period: h = 0, coherence 0 (nothing of the output is explained), no scatter
+    rng = np.random.default_rng(12)
+    u, _ = _periodic_input(rng, 0.1)
+    frf = frf_periodic(u, np.zeros(u.size), fs_hz=FS, period_samples=N, transient_periods=0, lines=LINES)
+    assert np.all(frf.h == 0) and np.all(frf.coherence == 0) and np.all(frf.h_std == 0) and not np.any(frf.reliable)
 
 
 def test_h_std_with_correlated_input_and_output_noise_matches_monte_carlo():
@@ -185,9 +195,10 @@ def test_record_transient_periods_default_to_one():
 
 def test_a_line_counts_as_excited_above_a_millionth_of_the_largest():
     # the documented rule: excited where |mean U| > 1e-6 max |mean U| (DC never)
+    # (|U| = 10 on the lines: 5e-6 at line 25 is 5e-7 of it, 2e-5 at line 26 is 2e-6 of it)
     spec = np.zeros(N // 2 + 1, complex)
-    spec[LINES] = math.sqrt(N)
-    spec[25], spec[26], spec[0] = 1e-7 * math.sqrt(N), 1e-5 * math.sqrt(N), math.sqrt(N)
+    spec[LINES] = 10 * math.sqrt(N)
+    spec[25], spec[26], spec[0] = 5e-6 * math.sqrt(N), 2e-5 * math.sqrt(N), 10 * math.sqrt(N)
     u = np.tile(np.fft.irfft(spec, N), P)
     frf = frf_periodic(u, 2.0 * u, fs_hz=FS, period_samples=N, transient_periods=0)
     assert frf.lines.tolist() == LINES.tolist() + [26]
@@ -214,3 +225,17 @@ def test_a_record_passes_its_band_and_threshold_through_unless_overridden():
     w = frf_from_record(aperiodic, threshold=0.3)
     assert w.method == "welch" and w.threshold == 0.3 and w.f_hz[0] >= 2.0 and w.f_hz[-1] <= 5.0
     assert frf_from_record(aperiodic, band_hz=(10.0, 12.0)).f_hz[0] >= 10.0
+
+
+def test_welch_uses_the_window_it_is_given():
+    # H1 = Pyu/Puu with scipy's own spectra on the same window and segments (the definition)
+    rng = np.random.default_rng(13)
+    u = rng.standard_normal(8192)
+    y = scipy.signal.lfilter([0.2, 0.3], [1.0, -0.6], u) + 0.1 * rng.standard_normal(u.size)
+    win = ("tukey", 0.3)
+    frf = frf_welch(u, y, fs_hz=1000.0, nperseg=512, window=win)
+    opts = dict(fs=1000.0, window=win, nperseg=512, noverlap=256)
+    f, puu = scipy.signal.welch(u, **opts)
+    _, pyu = scipy.signal.csd(u, y, **opts)
+    np.testing.assert_allclose(frf.h, (pyu / puu)[1:], rtol=1e-12)
+    np.testing.assert_allclose(frf.coherence, np.clip(scipy.signal.coherence(u, y, **opts)[1][1:], 0, 1), rtol=1e-12)

@@ -151,6 +151,7 @@ def test_non_uniform_or_backward_time_is_a_fit_error():
 
 
 @pytest.mark.parametrize("kw", [{"decimate": 0}, {"decimate": 2.0}, {"decimate": True}, {"velocity_deadband": -1.0},
+                                {"velocity_deadband": math.inf}, {"velocity_deadband": math.nan},
                                 {"cutoff_hz": 500.0}, {"cutoff_hz": 0.0}])
 def test_bad_options_are_refused(kw):
     q, f = _force()
@@ -196,3 +197,19 @@ def test_delay_search_refuses_bad_options(kw):
     q, f = _force(t=t)
     with pytest.raises(ValueError):
         delay_search(t, q, f, **({"cutoff_hz": 20.0, "max_shift": 3} | kw))
+
+
+def test_the_documented_minimum_of_usable_samples_is_enough():
+    # 10 samples per parameter (4 here) after trimming 2 cutoff periods (100 samples) at each end and
+    # decimating by 10: 600 samples leave exactly 40, 590 leave 39
+    q, f = _force(stiffness=0.0)
+    r = inverse_dynamics(T[:600], q[:600], f[:600], cutoff_hz=20.0, decimate=10, stiffness=False)
+    assert r.n_samples_used == 40
+    with pytest.raises(FitError, match="at least"):
+        inverse_dynamics(T[:590], q[:590], f[:590], cutoff_hz=20.0, decimate=10, stiffness=False)
+
+
+def test_too_few_samples_name_the_record():
+    with pytest.raises(FitError, match="only 2 samples") as exc:
+        inverse_dynamics(T[:2], np.array([0.0, 1.0]), np.array([0.0, 1.0]), cutoff_hz=20.0, source="r.csv")
+    assert str(exc.value).startswith("r.csv: ")
