@@ -48,7 +48,7 @@ TESTS = {
     "workbench/ident/idim.py": ["tests/ident/test_physical.py", "tests/ident/test_idim_properties.py"],
     "workbench/ident/frf.py": ["tests/ident/test_frf.py", "tests/ident/test_frf_properties.py"],
     "workbench/online/sopdt.py": ["tests/online/test_sopdt.py", "tests/online/test_rls_kernel.py",
-                                  "tests/online/test_sopdt_properties.py"],
+                                  "tests/online/test_iv.py", "tests/online/test_sopdt_properties.py"],
 }
 
 #: Tests left out of the mutation runs for their time (seconds each); ``-k`` expressions.
@@ -56,7 +56,7 @@ SLOW = {
     "workbench/online/rls.py": "not long_poorly_excited",
     "workbench/online/iv.py": "not cli_tracks and not candidate_walks",
     "workbench/ident/sopdt.py": "not (cover_the_truth and 11)",
-    "workbench/online/sopdt.py": "not (second_process or bank_over_a_long_record)",
+    "workbench/online/sopdt.py": "not (second_process or bank_over_a_long_record or cli_tracks or candidate_walks)",
 }
 
 

@@ -164,11 +164,12 @@ def _early(f, shift):
     return np.r_[f[shift:], np.full(shift, f[-1])]
 
 
-@pytest.mark.parametrize("shift", [0, 3])
-def test_delay_search_finds_a_noise_free_whole_sample_delay(shift):
+@pytest.mark.parametrize("shift, intersample", [(0, "zoh"), (3, "zoh"), (3, "foh"), (2, "bl")])
+def test_delay_search_finds_a_noise_free_whole_sample_delay(shift, intersample):
+    # the motion is smooth at 1 kHz: every discretisation of the model simulates it, each finds the shift
     t = np.arange(4000) * 1e-3
     q, f = _force(coulomb=FC, t=t)
-    r = delay_search(t, q, _early(f, shift), cutoff_hz=20.0, max_shift=8)
+    r = delay_search(t, q, _early(f, shift), cutoff_hz=20.0, max_shift=8, intersample=intersample)
     assert isinstance(r, DelaySearch) and r.shift == shift and r.delay_s == pytest.approx(shift * 1e-3)
     assert len(r.criterion) == 9 and int(np.argmin(r.criterion)) == shift
     lo, hi = r.consistent_s

@@ -166,3 +166,12 @@ def test_a_known_value_that_is_not_positive_and_finite_is_refused_as_such(kw):
     # refused by the input check (FitError is a ValueError too: the message tells them apart)
     with pytest.raises(ValueError, match="must be positive and finite"):
         physical_from_sopdt(S, **kw)
+
+
+def test_a_coefficient_with_zero_variance_in_cov_is_exact():
+    # a zero variance is a coefficient known exactly (as a key left out of ci95), not a bad covariance
+    cov = np.diag([0.1**2, 1.5**2, 0.0, 0.0])
+    a = physical_from_sopdt(S, spring_n_per_m=70.6e3, cov=cov)
+    b = physical_from_sopdt(S, spring_n_per_m=70.6e3, ci95={"b0": wp.Z95 * 0.1, "a1": wp.Z95 * 1.5})
+    for field in FIELDS:
+        assert a.ci95[field] == pytest.approx(b.ci95[field], rel=1e-9), field

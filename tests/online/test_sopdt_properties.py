@@ -150,5 +150,16 @@ def test_to_physical_with_the_gain_known_uses_the_spring_the_estimate_implies():
     assert to_physical(s, stiffness_nm_per_rad=0.7) == physical_from_sopdt(s, stiffness_nm_per_rad=0.7)
     with pytest.raises(FitError, match="non-physical"):
         to_physical(Sopdt(-1.0, 60.0, 4000.0), input_gain_nm_per_a=0.4)
-    with pytest.raises(FitError, match="non-physical"):
-        to_physical(Sopdt(1.0, 60.0, -4000.0), input_gain_nm_per_a=0.4)
+    for a0 in (-4000.0, 0.0):  # refused as a non-physical model before any spring is derived from it
+        with pytest.raises(FitError, match="non-physical model"):
+            to_physical(Sopdt(1.0, 60.0, a0), input_gain_nm_per_a=0.4)
+
+
+@pytest.mark.parametrize("delay_range_s, first, last", [((0.0, 0.02), 0, 19), ((3e-3, 9.5e-3), 3, 9),
+                                                        ((5e-3, 5.2e-3), 5, 5)])
+def test_one_candidate_per_whole_sample_of_the_delay_range(delay_range_s, first, last):
+    # a delay τ in [m, m + 1) samples belongs to candidate m: the range [lo, hi) needs ⌊lo⌋ .. ⌈hi⌉ − 1
+    from workbench.online.sopdt import OnlineSopdt
+
+    est = OnlineSopdt(dt_s=DT, delay_range_s=delay_range_s)
+    assert est.candidates.tolist() == list(range(first, last + 1))
