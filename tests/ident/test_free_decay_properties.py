@@ -95,9 +95,9 @@ def test_start_values_split_the_first_half_swing_loss_evenly():
     assert _decay_guess(t, noisy, J, MGL)[1] == pytest.approx(fv, rel=0.05)
 
 
-@pytest.mark.parametrize("theta0, omega0", [(0.8, 0.0), (0.2, 2.0)])
-def test_noise_free_fit_recovers_friction_and_initial_state(theta0, omega0):
-    t = np.arange(0.0, 5.0, 0.01)
+@pytest.mark.parametrize("theta0, omega0, t0", [(0.8, 0.0, 0.0), (0.2, 2.0, 3.0)])
+def test_noise_free_fit_recovers_friction_and_initial_state(theta0, omega0, t0):
+    t = t0 + np.arange(0.0, 5.0, 0.01)  # the initial state is at t[0], wherever the record's clock starts
     th = _pendulum_decay(t, inertia=J, mgl=MGL, coulomb=FC, viscous=FV, theta0=theta0, omega0=omega0)
     r = free_decay_fit(t, th, inertia_kgm2=J, gravity_torque_nm=MGL)
     assert r.coulomb_nm == pytest.approx(FC, rel=1e-5)

@@ -183,6 +183,20 @@ def test_a_delay_at_the_search_bound_is_said_so():
     assert r.shift == 3 and any("search bound" in w for w in r.warnings)
 
 
+@pytest.mark.parametrize("lag", [0, 3, 40])
+def test_diebold_mariano_is_the_mean_over_its_newey_west_standard_error(lag):
+    # Newey & West (1987): var = γ0 + 2 Σ_{j=1..L} (1 − j/(L + 1)) γj, γj = (1/n) Σ_k (d_k − d̄)(d_{k+j} − d̄)
+    # (linear, not circular, autocovariances); a slow oscillation makes the wrap-around of a circular
+    # estimate large
+    rng = np.random.default_rng(3)
+    n = 300
+    d = 0.3 + np.sin(2 * np.pi * 1.5 * np.arange(n) / n) + 0.2 * rng.standard_normal(n)
+    dc = d - d.mean()
+    g = np.array([dc[:n - j] @ dc[j:] / n for j in range(lag + 1)])
+    var = g[0] + 2 * sum((1 - j / (lag + 1)) * g[j] for j in range(1, lag + 1))
+    assert _dm_statistic(d, lag) == pytest.approx(d.mean() / math.sqrt(var / n), rel=1e-9)
+
+
 def test_diebold_mariano_of_a_constant_positive_difference_is_infinite_and_of_noise_small():
     rng = np.random.default_rng(2)
     assert _dm_statistic(np.full(100, 1.0), 4) == math.inf  # zero variance, positive mean
