@@ -163,3 +163,23 @@ def test_one_candidate_per_whole_sample_of_the_delay_range(delay_range_s, first,
 
     est = OnlineSopdt(dt_s=DT, delay_range_s=delay_range_s)
     assert est.candidates.tolist() == list(range(first, last + 1))
+
+
+def test_the_kalman_schemes_process_noise_is_the_one_given():
+    # the random walk's std per sample (relative) sets how fast the estimate moves: the documented
+    # default 2e-3 given explicitly is the default, 2e-2 is another estimator
+    from workbench.online.sopdt import OnlineSopdt
+
+    ms = multisine(fs_hz=1000, period_s=1.0, band_hz=(5, 30), n_periods=2, rms=1.0, seed=5)
+    num, den = sopdt_discrete(REPORT_SOPDT, dt_s=DT)
+    y = scipy.signal.lfilter(num, den, ms.u) + 1e-6 * np.random.default_rng(5).standard_normal(ms.u.size)
+
+    def run(**kw):
+        est = OnlineSopdt(dt_s=DT, scheme="kalman", forgetting=None, **kw)
+        for u_k, y_k in zip(ms.u, y):
+            est.update(u_k, y_k)
+        return est.candidate_theta(est.best_candidate)
+
+    default = run()
+    np.testing.assert_array_equal(run(process_noise=2e-3), default)
+    assert np.max(np.abs(run(process_noise=2e-2) / default - 1)) > 1e-6
