@@ -49,6 +49,7 @@ TESTS = {
     "workbench/ident/frf.py": ["tests/ident/test_frf.py", "tests/ident/test_frf_properties.py"],
     "workbench/online/sopdt.py": ["tests/online/test_sopdt.py", "tests/online/test_rls_kernel.py",
                                   "tests/online/test_iv.py", "tests/online/test_sopdt_properties.py"],
+    "workbench/ident/narx.py": ["tests/ident/test_narx.py", "tests/ident/test_narx_friction.py"],
 }
 
 #: Tests left out of the mutation runs for their time (seconds each); ``-k`` expressions.
@@ -57,6 +58,7 @@ SLOW = {
     "workbench/online/iv.py": "not cli_tracks and not candidate_walks",
     "workbench/ident/sopdt.py": "not (cover_the_truth and 11)",
     "workbench/online/sopdt.py": "not (second_process or bank_over_a_long_record or cli_tracks or candidate_walks)",
+    "workbench/ident/narx.py": "not weakly_driven",
 }
 
 

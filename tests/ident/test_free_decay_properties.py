@@ -191,3 +191,47 @@ def test_poor_fit_in_a_local_minimum_is_said_so():
     assert len(r.warnings) == 1 and r.warnings[0].startswith("poor fit") and "initial_guess" in r.warnings[0]
     good = _pendulum_decay(t, inertia=J, mgl=MGL, coulomb=FC, viscous=FV, theta0=0.8, omega0=0.0)
     assert free_decay_fit(t, good, inertia_kgm2=J, gravity_torque_nm=MGL).warnings == ()
+
+
+def test_standard_errors_are_the_gauss_newton_covariance_at_the_optimum():
+    # σ² (JᵀJ)⁻¹, σ² = RSS/(n − 4), J the Jacobian of the simulated angle in (Fc, Fv, θ0, ω0), here by
+    # central differences of the model (the fit's own Jacobian is least_squares' forward differences)
+    t = np.arange(0.0, 5.0, 0.01)
+    th = _pendulum_decay(t, inertia=J, mgl=MGL, coulomb=FC, viscous=FV, theta0=0.8, omega0=0.0)
+    meas = th + 1e-3 * np.random.default_rng(3).standard_normal(t.size)
+    r = free_decay_fit(t, meas, inertia_kgm2=J, gravity_torque_nm=MGL)
+    x = np.array([r.coulomb_nm, r.viscous_nms_per_rad, r.initial_angle_rad, r.initial_velocity_rad_per_s])
+
+    def sim(p):
+        return _pendulum_decay(t, inertia=J, mgl=MGL, coulomb=p[0], viscous=p[1], theta0=p[2], omega0=p[3])
+
+    jac = np.empty((t.size, 4))
+    for i in range(4):
+        h = 1e-6 * max(abs(x[i]), 1e-2)
+        e = np.zeros(4)
+        e[i] = h
+        jac[:, i] = (sim(x + e) - sim(x - e)) / (2 * h)
+    resid = sim(x) - meas
+    std = np.sqrt(np.diag(float(resid @ resid) / (t.size - 4) * np.linalg.inv(jac.T @ jac)))
+    assert r.coulomb_std_nm == pytest.approx(std[0], rel=0.02)
+    assert r.viscous_std_nms_per_rad == pytest.approx(std[1], rel=0.02)
+
+
+@pytest.mark.parametrize("seed", [2, 3])
+def test_friction_is_held_at_zero_not_below(seed):
+    # no Coulomb friction and noise: the unconstrained optimum has Fc < 0 on these seeds; the fit is
+    # bounded at Fc >= 0 (the docstring), so it ends at the bound
+    t = np.arange(0.0, 5.0, 0.01)
+    th = _pendulum_decay(t, inertia=J, mgl=MGL, coulomb=0.0, viscous=FV, theta0=0.8, omega0=0.0)
+    meas = th + 3e-3 * np.random.default_rng(seed).standard_normal(t.size)
+    r = free_decay_fit(t, meas, inertia_kgm2=J, gravity_torque_nm=MGL,
+                       initial_guess={"coulomb_nm": 0.0, "viscous_nms_per_rad": FV})
+    assert 0.0 <= r.coulomb_nm < 1e-5 and r.viscous_nms_per_rad == pytest.approx(FV, rel=0.01)
+
+
+def test_a_record_shorter_than_two_half_swings_still_gets_start_values():
+    # 0.3 s from rest: one peak of |θ| at most, so no loss to measure; positive start values all the same
+    t = np.arange(0.0, 0.3, 0.01)
+    th = _pendulum_decay(t, inertia=J, mgl=MGL, coulomb=FC, viscous=FV, theta0=0.8, omega0=0.0)
+    fc, fv = _decay_guess(t, th, J, MGL)
+    assert fc > 0 and fv > 0 and math.isfinite(fc + fv)
