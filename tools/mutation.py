@@ -13,6 +13,10 @@ so the checkout is never touched. Prints the kill rate and the surviving mutants
 After adding tests, ``--survivors DIR`` re-tests only the survivors of an earlier ``--keep DIR`` run
 against the current tests (copied in afresh): mutants killed before stay killed, so this gives the
 new kill rate in a fraction of the time.
+
+``--sample N`` runs only a seeded random sample of N of the module's mutants
+(``numpy.random.default_rng(16).choice(sorted(names), N, replace=False)``: the same source gives the
+same sample), for the big modules; ``--survivors`` then re-tests that sample's survivors.
 """
 
 from __future__ import annotations
