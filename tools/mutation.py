@@ -53,7 +53,8 @@ TESTS = {
     "workbench/ident/frf.py": ["tests/ident/test_frf.py", "tests/ident/test_frf_properties.py"],
     "workbench/online/sopdt.py": ["tests/online/test_sopdt.py", "tests/online/test_rls_kernel.py",
                                   "tests/online/test_iv.py", "tests/online/test_sopdt_properties.py"],
-    "workbench/ident/narx.py": ["tests/ident/test_narx.py", "tests/ident/test_narx_friction.py"],
+    "workbench/ident/narx.py": ["tests/ident/test_narx.py", "tests/ident/test_narx_friction.py",
+                                "tests/ident/test_narx_properties.py"],
 }
 
 #: Tests left out of the mutation runs for their time (seconds each); ``-k`` expressions.
