@@ -38,7 +38,7 @@ TESTS = {
     "workbench/control/lqg.py": ["tests/control/test_lqg.py", "tests/control/test_lqg_delay.py",
                                  "tests/control/test_lqg_kf.py", "tests/control/test_lqg_properties.py"],
     "workbench/control/lqg_kf.py": ["tests/control/test_lqg_kf.py", "tests/control/test_lqg_properties.py",
-                                    "tests/control/test_lqg_kf_properties.py"],
+                                    "tests/control/test_lqg_kf_properties.py", "tests/adaptive/test_self_tuning_batched.py"],
     "workbench/sim.py": ["tests/test_sim.py", "tests/test_sim_properties.py"],
     "workbench/adaptive/supervisor.py": ["tests/adaptive/test_supervisor.py", "tests/adaptive/test_supervisor_properties.py"],
     "workbench/control/pid.py": ["tests/control/test_pid.py", "tests/control/test_pid_properties.py"],
@@ -54,6 +54,15 @@ TESTS = {
     "workbench/online/track.py": ["tests/online/test_track.py", "tests/online/test_track_properties.py"],
     "workbench/online/physical.py": ["tests/online/test_physical.py", "tests/online/test_physical_iv.py",
                                      "tests/online/test_physical_properties.py"],
+    "workbench/ident/free_decay.py": ["tests/ident/test_physical.py", "tests/ident/test_free_decay_properties.py"],
+    "workbench/ident/physical.py": ["tests/ident/test_physical.py", "tests/ident/test_physical_properties.py"],
+    "workbench/ident/idim.py": ["tests/ident/test_physical.py", "tests/ident/test_idim_properties.py"],
+    "workbench/ident/frf.py": ["tests/ident/test_frf.py", "tests/ident/test_frf_properties.py"],
+    "workbench/online/sopdt.py": ["tests/online/test_sopdt.py", "tests/online/test_rls_kernel.py",
+                                  "tests/online/test_iv.py", "tests/online/test_sopdt_properties.py",
+                                  "tests/online/test_sopdt_batched.py"],
+    "workbench/ident/narx.py": ["tests/ident/test_narx.py", "tests/ident/test_narx_friction.py",
+                                "tests/ident/test_narx_properties.py"],
 }
 
 #: Tests left out of the mutation runs for their time (seconds each); ``-k`` expressions.
@@ -63,6 +72,8 @@ SLOW = {
     "workbench/ident/sopdt.py": "not (cover_the_truth and 11)",
     "workbench/online/track.py": "not issue_columns_and_rows and not progress_bar",
     "workbench/online/physical.py": "not simulated_emps_like_axis and not over_seeds",
+    "workbench/online/sopdt.py": "not (second_process or bank_over_a_long_record or cli_tracks or candidate_walks)",
+    "workbench/ident/narx.py": "not weakly_driven",
 }
 
 
@@ -137,7 +148,9 @@ def main(argv: list[str] | None = None) -> int:
                        stdout=subprocess.DEVNULL)
     subprocess.run(["mutmut", "export-cicd-stats"], cwd=work, check=True, stdout=subprocess.DEVNULL)
     stats = json.loads((work / "mutants" / "mutmut-cicd-stats.json").read_text())
-    survivors = subprocess.run(["mutmut", "results"], cwd=work, capture_output=True, text=True).stdout
+    survivors = "".join(ln for ln in subprocess.run(["mutmut", "results"], cwd=work, capture_output=True,
+                                                    text=True).stdout.splitlines(keepends=True)
+                        if not ln.rstrip().endswith(": not checked"))  # a --sample run leaves the rest unchecked
     checked = stats["killed"] + stats["survived"] + stats["no_tests"]  # a mutant no test runs is not killed
     print(f"{a.module}: {stats['killed']}/{checked} killed ({100 * stats['killed'] / max(checked, 1):.0f} %); "
           f"{json.dumps({k: v for k, v in stats.items() if k not in ('killed', 'survived')})}")
