@@ -159,4 +159,6 @@ def test_batched_kalman_lqg_equals_the_controllers_and_retunes_bumplessly_as_the
             assert s.m == c.m
             np.testing.assert_allclose(s.buf, c.buf, rtol=RTOL, atol=0.0)
             np.testing.assert_allclose(s.x_hat, c.x_hat, rtol=RTOL, atol=0.0)
+            assert s.r_f.shape == c.r_f.shape  # the filtered reference too (an empty slice survived mutation)
+            np.testing.assert_allclose(s.r_f, c.r_f, rtol=RTOL, atol=0.0)
     assert worst <= RTOL
