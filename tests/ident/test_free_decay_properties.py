@@ -235,3 +235,76 @@ def test_a_record_shorter_than_two_half_swings_still_gets_start_values():
     th = _pendulum_decay(t, inertia=J, mgl=MGL, coulomb=FC, viscous=FV, theta0=0.8, omega0=0.0)
     fc, fv = _decay_guess(t, th, J, MGL)
     assert fc > 0 and fv > 0 and math.isfinite(fc + fv)
+
+
+# The start-value stage on its own. References: (a) scaling J, mgl, Fc and Fv by the same s leaves
+# J θ'' = −mgl sin θ − Fv θ' − Fc sign(θ') and so θ(t) unchanged, so the start values of one record scale
+# by s (dimensional consistency: the friction torques' starts are in units of the gravity torque);
+# (b) with no loss to measure the start is a lightly damped pendulum that swings: it can leave its
+# largest angle (Fc0 < mgl sin |θ|max) and oscillates (ζ0 = Fv0 / (2 sqrt(J mgl)) < 1);
+# (c) the start model loses the first half swing's amplitude as the record does (each friction half of
+# the loss, small angles: the Coulomb step 2 Fc0/mgl and the viscous factor exp(−π ζ0) together to
+# within the product of the two halves' second-order terms, 2 % of the loss at a 10 % loss);
+# (d) the initial-state start is the record's own state at t[0]: a quadratic through the first
+# max(5, n // 200) samples, whose error on a smooth decay is O(θ''' T²) in the rate and O(θ''' T³) in
+# the angle (T the window's length).
+
+
+class _Stop(Exception):
+    pass
+
+
+def _x0(monkeypatch, t, th):
+    """The optimiser's start vector (Fc, Fv, θ0, ω0) for the record, without running the fit."""
+    seen = []
+
+    def capture(fun, x0, **kw):
+        seen.append(np.array(x0, dtype=float))
+        raise _Stop
+
+    monkeypatch.setattr("workbench.ident.free_decay.scipy.optimize.least_squares", capture)
+    with pytest.raises(_Stop):
+        free_decay_fit(t, th, inertia_kgm2=J, gravity_torque_nm=MGL)
+    return seen[0]
+
+
+@pytest.mark.parametrize("duration_s", [0.3, 6.0])  # one peak only (the fallback), and a whole decay
+def test_start_values_scale_with_the_pendulum(duration_s):
+    t = np.arange(0.0, duration_s, 0.01)
+    th = _pendulum_decay(t, inertia=J, mgl=MGL, coulomb=FC, viscous=FV, theta0=0.8, omega0=0.0)
+    base = np.array(_decay_guess(t, th, J, MGL))
+    for s in (0.25, 4.0):
+        np.testing.assert_allclose(_decay_guess(t, th, s * J, s * MGL), s * base, rtol=1e-12)
+
+
+def test_with_no_loss_to_measure_the_start_is_a_swinging_lightly_damped_pendulum():
+    t = np.arange(0.0, 0.3, 0.01)  # 0.3 s from rest at 0.8 rad: one peak of |θ| (period 0.82 s)
+    th = _pendulum_decay(t, inertia=J, mgl=MGL, coulomb=FC, viscous=FV, theta0=0.8, omega0=0.0)
+    fc, fv = _decay_guess(t, th, J, MGL)
+    assert 0 < fc < MGL * math.sin(np.max(np.abs(th)))
+    assert 0 < fv / (2 * math.sqrt(J * MGL)) < 1
+
+
+@pytest.mark.parametrize("fc, fv", [(0.01, 0.0), (0.0, 0.02), (0.005, 0.01)])
+def test_the_start_model_loses_the_first_half_swings_amplitude(fc, fv):
+    t = np.arange(0.0, 3.0, 1e-3)
+    th = _pendulum_decay(t, inertia=J, mgl=MGL, coulomb=fc, viscous=fv, theta0=0.05, omega0=0.0)
+    fc0, fv0 = _decay_guess(t, th, J, MGL)
+    # the start model released from the record's first turning point reaches (about) its second one
+    a = _turning_points(th)
+    start = _pendulum_decay(t, inertia=J, mgl=MGL, coulomb=fc0, viscous=fv0, theta0=a[0], omega0=0.0)
+    loss = abs(a[0]) - abs(a[1])
+    assert 0.02 * abs(a[0]) < loss < 0.2 * abs(a[0])  # 2-20 % per half swing: a measurable loss
+    assert abs(abs(_turning_points(start)[0]) - abs(a[1])) < 0.02 * loss
+
+
+@pytest.mark.parametrize("theta0, omega0", [(0.2, 2.0), (-0.5, 0.0), (0.0, -3.0)])
+def test_the_initial_state_start_is_the_records_state_at_its_first_sample(monkeypatch, theta0, omega0):
+    t = 3.0 + np.arange(2000) * 5e-3  # a clock not at 0; n // 200 = 10 samples, T = 0.045 s
+    th = _pendulum_decay(t, inertia=J, mgl=MGL, coulomb=FC, viscous=FV, theta0=theta0, omega0=omega0)
+    x0 = _x0(monkeypatch, t, th)
+    np.testing.assert_allclose(x0[:2], _decay_guess(t, th, J, MGL), rtol=1e-12)
+    # |θ'''| <= ω_n² |θ'| + ... ~ 60 ω_n³ |θ|max ~ 1e3 rad/s³ bounds: angle 1e-4 rad, rate 0.05 rad/s; one
+    # sample's shift of the origin moves the angle by ω0·dt + θ''dt²/2 (>= 1e-3 rad here)
+    assert abs(x0[2] - theta0) < 1e-4
+    assert abs(x0[3] - omega0) < 0.05
