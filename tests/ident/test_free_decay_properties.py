@@ -308,3 +308,27 @@ def test_the_initial_state_start_is_the_records_state_at_its_first_sample(monkey
     # sample's shift of the origin moves the angle by ω0·dt + θ''dt²/2 (>= 1e-3 rad here)
     assert abs(x0[2] - theta0) < 1e-4
     assert abs(x0[3] - omega0) < 0.05
+
+
+@pytest.mark.parametrize("n", [20, 500])  # the documented minimum and test_physical's length
+def test_standard_errors_use_the_residual_variance_on_n_minus_4_degrees_of_freedom(monkeypatch, n):
+    # the docstring's σ²(JᵀJ)⁻¹ with J the fit's own Jacobian at the optimum and σ² = RSS/(n − 4) (four
+    # parameters): exact to rounding with the optimiser's own J (the test above checks J itself, to 2 %)
+    seen = []
+    real = optimize.least_squares
+
+    def keep(*args, **kw):
+        seen.append(real(*args, **kw))
+        return seen[-1]
+
+    monkeypatch.setattr("workbench.ident.free_decay.scipy.optimize.least_squares", keep)
+    t = np.linspace(0.0, 5.0, n)
+    th = _pendulum_decay(t, inertia=J, mgl=MGL, coulomb=FC, viscous=FV, theta0=0.8, omega0=0.0)
+    meas = th + 1e-3 * np.random.default_rng(7).standard_normal(n)
+    r = free_decay_fit(t, meas, inertia_kgm2=J, gravity_torque_nm=MGL,
+                       initial_guess={"coulomb_nm": FC, "viscous_nms_per_rad": FV})
+    res = seen[-1]
+    resid = r.theta_fitted - meas
+    std = np.sqrt(np.diag(float(resid @ resid) / (n - 4) * np.linalg.inv(res.jac.T @ res.jac)))
+    assert r.coulomb_std_nm == pytest.approx(std[0], rel=1e-9)
+    assert r.viscous_std_nms_per_rad == pytest.approx(std[1], rel=1e-9)
