@@ -144,3 +144,21 @@ def test_a_bad_degree_is_refused_by_its_option_name():
     u, y = _second_order(500)
     with pytest.raises(FitError, match="--degree must be a whole number >= 1"):
         fit_narx(u, y, dt_s=1e-3, degree=0, criterion="aic")
+
+
+@pytest.mark.parametrize("which", ["input", "output"])
+def test_a_constant_signal_is_refused_as_no_excitation(which):
+    # u ≡ 0 made every input regressor zero: FROLS ranked them at max_terms = 40 and its least
+    # squares died on a zero pivot (LinAlgError, a traceback in the CLI); now a one-line FitError
+    rng = np.random.default_rng(0)
+    n = 3000
+    y, e = np.zeros(n), rng.standard_normal(n)
+    for k in range(2, n):
+        y[k] = 1.5 * y[k - 1] - 0.7 * y[k - 2] + e[k]
+    u = rng.standard_normal(n)
+    if which == "input":
+        u = np.zeros(n)
+    else:
+        y = np.full(n, 0.25)
+    with pytest.raises(FitError, match=f"no excitation: the estimation {which} is constant"):
+        fit_narx(u, y, dt_s=1e-3, max_terms=40, criterion="aic", friction_spans=())

@@ -332,8 +332,13 @@ def fit_narx(u, y, *, dt_s: float, u_val=None, y_val=None, ylag: int = DEFAULTS[
     u, y = np.asarray(u, dtype=float), np.asarray(y, dtype=float)
     if criterion == "validation" and (u_val is None or y_val is None):
         raise ValueError("criterion='validation' needs u_val and y_val")
+    for name, v in (("input", u), ("output", y)):
+        # a constant signal excites nothing: its regressors are zero after the offset, and FROLS's
+        # least squares then fails on a zero pivot (a LinAlgError, not an answer)
+        if v.size and float(np.ptp(v)) == 0.0:
+            raise FitError(f"no excitation: the estimation {name} is constant ({v[0]:g}) over all {v.size} samples")
     u_off, y_off = float(u.mean()), float(y.mean())
-    u_sc, y_sc = float(u.std()) or 1.0, float(y.std()) or 1.0
+    u_sc, y_sc = float(u.std()), float(y.std())
     x, w = (u - u_off) / u_sc, (y - y_off) / y_sc
     if nk is None:
         nk = _delay(x, w, max_lag=_FIR_TAPS, na=int(ylag))
