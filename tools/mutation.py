@@ -63,6 +63,12 @@ TESTS = {
                                   "tests/online/test_sopdt_batched.py"],
     "workbench/ident/narx.py": ["tests/ident/test_narx.py", "tests/ident/test_narx_friction.py",
                                 "tests/ident/test_narx_properties.py"],
+    "workbench/control/retune.py": ["tests/control/test_robustness.py", "tests/ident/test_quality.py",
+                                    "tests/control/test_retune_properties.py"],
+    "workbench/control/analysis.py": ["tests/control/test_stability.py", "tests/control/test_robustness.py",
+                                      "tests/control/test_pid.py", "tests/control/test_analysis_properties.py"],
+    "workbench/control/robustness.py": ["tests/control/test_robustness.py", "tests/control/test_stability.py",
+                                        "tests/control/test_robustness_properties.py"],
 }
 
 #: Tests left out of the mutation runs for their time (seconds each); ``-k`` expressions.
@@ -74,6 +80,9 @@ SLOW = {
     "workbench/online/physical.py": "not simulated_emps_like_axis and not over_seeds",
     "workbench/online/sopdt.py": "not (second_process or bank_over_a_long_record or cli_tracks or candidate_walks)",
     "workbench/ident/narx.py": "not weakly_driven",
+    "workbench/control/retune.py": "not (simulated_delay_border or widened_intervals)",
+    "workbench/control/analysis.py": "not (simulated_delay_border or half_a_second_of_delay_is_stable or self_tuning_rows_that_track)",
+    "workbench/control/robustness.py": "not (simulated_delay_border or half_a_second_of_delay_is_stable or self_tuning_rows_that_track)",
 }
 
 

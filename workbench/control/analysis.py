@@ -87,9 +87,7 @@ def bandwidth_hz(f_hz: np.ndarray, h: np.ndarray) -> float:
     below = np.nonzero(mag < 10 ** (-3 / 20))[0]
     if below.size == 0:
         return float("inf")
-    i = below[0]
-    if i == 0:
-        return float(f_hz[0])
+    i = below[0]  # >= 1: mag[0] is exactly 1
     # interpolate log f against dB between the bracketing points
     db = 20 * np.log10(mag[i - 1:i + 1])
     lf = np.log10(f_hz[i - 1:i + 1])
