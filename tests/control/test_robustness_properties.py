@@ -209,6 +209,14 @@ def test_tracking_window_and_sample_period():
     assert np.isfinite(tracking_metrics(res).amplitude_ratio[0])
 
 
+def test_amplitude_ratio_against_each_scenarios_own_reference():
+    # y = r₁ in both rows, the references r₁ and 2 r₁: RMS(y)/RMS(r) = 1 and 0.5, row by row
+    r = sine_reference(duration_s=2.0)
+    m = tracking_metrics(result(np.stack([r, r]), np.stack([r, 2 * r])))
+    np.testing.assert_allclose(m.amplitude_ratio, [1.0, 0.5], rtol=1e-9)
+    np.testing.assert_allclose(m.rms_error_m, [0.0, A / np.sqrt(2)], rtol=1e-9, atol=1e-18)
+
+
 # --------------------------------------------------------------------------- variations, engines
 
 
