@@ -83,9 +83,18 @@ def test_old_params_are_used_for_the_mapping_and_the_old_design(record):
     assert r.model == identify_sopdt(record, spring_n_per_m=SPRING, params=old).fitted[1].reduced()
 
 
+def test_the_mapping_uses_the_old_builds_cable(record, result):
+    # k = S_c S_m/(S_c + S_m)·T² with the old build's cable S_c (params.reflected_stiffness_nm_per_rad):
+    # a cable twice as stiff gives another k for the same spring (identify_sopdt's own default build would not)
+    old = first_build().replace(cable_stiffness_n_per_m=2 * first_build().cable_stiffness_n_per_m)
+    r = retune(record, spring_n_per_m=SPRING, old_params=old)
+    assert r.model.stiffness_nm_per_rad == pytest.approx(reflected_stiffness(SPRING, params=old), rel=1e-9)
+    assert r.model.stiffness_nm_per_rad != pytest.approx(result.model.stiffness_nm_per_rad, rel=1e-3)
+
+
 @pytest.mark.parametrize("kwargs", [{}, {"spring_n_per_m": SPRING, "stiffness_nm_per_rad": 3.0}])
 def test_exactly_one_known_value(record, kwargs):
-    with pytest.raises(ValueError, match="exactly one"):
+    with pytest.raises(ValueError, match="^give exactly one of spring_n_per_m and stiffness_nm_per_rad$"):
         retune(record, **kwargs)
 
 
@@ -94,4 +103,9 @@ def test_progress_bar_only_when_asked(record, capsys):
     assert capsys.readouterr().err == ""
     retune(record, spring_n_per_m=SPRING, progress=True)
     err = capsys.readouterr().err
-    assert "retune" in err and "3/3" in err
+    assert "3/3" in err
+    # each stage named as it starts, in stages; the bar cleared at the end (leave=False: no line left)
+    for stage in ("retune: SOPDT fit", "retune: LQG design", "retune: loop analysis"):
+        assert f"\r{stage}: " in err, stage
+    assert "stage/s]" in err or "s/stage]" in err  # the unit: stages (tqdm inverts a rate below 1/s)
+    assert "\n" not in err and err.endswith("\r")
