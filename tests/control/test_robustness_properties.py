@@ -259,3 +259,17 @@ def test_engine_choice_and_threads():
     with pytest.raises(ValueError, match="cannot run"):
         use_kernel("kernel", Opaque())
     assert kernel_threads(1) == 1 and kernel_threads(LANES) == 1 and kernel_threads(LANES + 1) is None
+
+
+@pytest.mark.parametrize("n, period", [(2000, 400), (2000, 333), (3000, 104), (10001, 250), (2000, 1)])
+def test_reference_period_finds_periods_the_tail_does_not_hold_whole(n, period):
+    # r[k] = r[k − P] exactly; the second half (1000 samples) holds 2.5 periods of 400: a spectral
+    # peak alone (the old method) fell between two bins and returned 0, "not periodic"
+    t = np.arange(n)
+    r = np.sin(2 * np.pi * t / period) + 0.3 * np.sin(2 * np.pi * 3 * t / period + 0.2) if period > 1 else np.ones(n)
+    assert reference_period(r) == period
+
+
+def test_reference_period_of_noise_or_a_non_whole_period_is_zero():
+    assert reference_period(np.random.default_rng(0).standard_normal(2000)) == 0
+    assert reference_period(np.sin(2 * np.pi * 4.3e-3 * np.arange(10000))) == 0  # 232.56 samples: no whole period

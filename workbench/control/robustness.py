@@ -117,13 +117,24 @@ def reference_period(r: np.ndarray, *, rtol: float = 1e-9) -> int:
     tol = rtol * max(float(np.max(np.abs(r))) if n else 0.0, 1e-300)
     if tail.size < 2 or np.max(np.abs(tail - tail[0])) <= tol:
         return 1
-    # the candidate from the spectrum's peak, checked sample by sample (a period need not be whole)
-    spec = np.abs(np.fft.rfft(tail - tail.mean()))
-    k = int(np.argmax(spec[1:])) + 1
-    guess = tail.size / k
-    for p in sorted({int(np.floor(guess)), int(np.ceil(guess)), int(round(guess)) - 1, int(round(guess)) + 1}):
-        if 1 <= p <= n // 4 and np.max(np.abs(r[n // 2:] - r[n // 2 - p:n - p])) <= tol:
-            return p
+    # every shift's squared difference d(p) = Σ (r[h+j] − r[h+j−p])² at once, from the energies and one
+    # FFT cross-correlation (a spectral peak alone misses a period the tail does not hold a whole
+    # number of times: 2000 samples of a 400-sample sine); the shifts near zero are then checked
+    # sample by sample, the shortest first (numpy's FFT: scipy.signal stays out of a kernel sweep)
+    h, m = n // 2, tail.size
+    r = r - float(tail.mean())  # d(p) is the same for r + c; centred, the FFT's rounding is relative to the ripple
+    tail = r[h:]
+    size = 1 << int(n + m).bit_length()
+    cross = np.fft.irfft(np.fft.rfft(r, size) * np.conj(np.fft.rfft(tail, size)), size)
+    ps = np.arange(1, n // 4 + 1)
+    energy = np.concatenate(([0.0], np.cumsum(r * r)))
+    seg = energy[h - ps + m] - energy[h - ps]
+    e_tail = float(energy[n] - energy[h])
+    d = e_tail + seg - 2.0 * cross[h - ps]
+    near = ps[d <= m * tol * tol + 1e-9 * (e_tail + seg)]  # the FFT's rounding, relative to the energies
+    for p in near[:32]:
+        if np.max(np.abs(tail - r[h - p:n - p])) <= tol:
+            return int(p)
     return 0
 
 
