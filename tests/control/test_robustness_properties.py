@@ -273,3 +273,15 @@ def test_reference_period_finds_periods_the_tail_does_not_hold_whole(n, period):
 def test_reference_period_of_noise_or_a_non_whole_period_is_zero():
     assert reference_period(np.random.default_rng(0).standard_normal(2000)) == 0
     assert reference_period(np.sin(2 * np.pi * 4.3e-3 * np.arange(10000))) == 0  # 232.56 samples: no whole period
+
+
+def test_reference_period_is_decided_sample_by_sample_not_by_the_energy_filter():
+    # the FFT's squared differences only shortlist shifts (their rounding allowance is ~1e-9 of the
+    # energy); the period is the shortest shift with max |r[k] − r[k − P]| <= rtol·max|r|, exactly
+    k = np.arange(2000)
+    base = np.sin(2 * np.pi * k / 250)
+    glitch = base.copy()
+    glitch[1500] += 5e-9  # 5× the tolerance (1e-9 of the amplitude), but 5e-9/√1000 in RMS
+    assert reference_period(base) == 250 and reference_period(glitch) == 0
+    # a 1e-7 subharmonic: 250 is shortlisted (RMS difference ~1e-7) but fails the exact test, 500 passes
+    assert reference_period(base + 1e-7 * np.sin(2 * np.pi * k / 500)) == 500
