@@ -334,22 +334,13 @@ def _one_blas_thread(func):
     2.3 M x 33 QR 1.3 s against 5-100 s with two threads under load.
     """
     import functools
-    import os
 
     @functools.wraps(func)
     def wrapper(args) -> int:
-        names = ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS")
-        saved = {n: os.environ.get(n) for n in names}
-        for n in names:
-            os.environ.setdefault(n, "1")
-        try:
+        from .executors import SINGLE_THREADED_BLAS, environment_defaults
+
+        with environment_defaults(SINGLE_THREADED_BLAS):
             return func(args)
-        finally:
-            for n, v in saved.items():
-                if v is None:
-                    os.environ.pop(n, None)
-                else:
-                    os.environ[n] = v
     return wrapper
 
 

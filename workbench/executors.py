@@ -49,9 +49,14 @@ QUIET_TRACKER = {"PYTHONWARNINGS": "ignore::UserWarning:multiprocessing.resource
 
 
 @contextlib.contextmanager
-def worker_environment():
-    """:data:`SINGLE_THREADED_BLAS` and :data:`QUIET_TRACKER` for processes started inside (a user's own setting wins)."""
-    env = {**SINGLE_THREADED_BLAS, **QUIET_TRACKER}
+def environment_defaults(env: dict[str, str]):
+    """``env`` in ``os.environ`` inside the block where the user has not set it; restored after.
+
+    Parameters
+    ----------
+    env : dict of str to str
+        Variable names and the values they take unless already set.
+    """
     old = {k: os.environ.get(k) for k in env}
     for k, v in env.items():
         os.environ.setdefault(k, v)
@@ -63,6 +68,11 @@ def worker_environment():
                 os.environ.pop(k, None)
             else:
                 os.environ[k] = v
+
+
+def worker_environment():
+    """:data:`SINGLE_THREADED_BLAS` and :data:`QUIET_TRACKER` for processes started inside (a user's own setting wins)."""
+    return environment_defaults({**SINGLE_THREADED_BLAS, **QUIET_TRACKER})
 
 
 @contextlib.contextmanager
